@@ -1,0 +1,334 @@
+"""The one wire contract between the bridge and every planner: Scene and Target.
+
+Both sides import this module; nothing else defines message fields. It needs numpy and
+msgpack only (no torch, no SUMO), so the bridge image can carry it.
+
+Frames: every array of a Scene is in the **ego frame at the scene's tick**: origin at the
+ego's reference point (the centre of its bounding box), x forward, y left, yaw in radians
+relative to the ego heading, wrapped to [-pi, pi). Only `ego_world` is in SUMO's world frame,
+for logging and rendering; a model must not read it.
+
+Arrays are padded to fixed caps (see `Caps`) with a boolean mask per block (True = valid).
+Padded rows are all zero. Column names carry their units; the tuples below are the docs.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+SCENE_SCHEMA = "scene/1"
+TARGET_SCHEMA = "target/1"
+
+# ---- columns of each block (units in the names; x/y/yaw in the ego frame) ----
+VEHICLE_COLUMNS = ("x_m", "y_m", "yaw_rad", "speed_mps", "length_m", "width_m", "speed_limit_mps")
+"""Vehicles: index 0 is always the ego (x = y = yaw = 0). Pose = bounding-box centre."""
+ROAD_COLUMNS = (
+    "x_m", "y_m", "yaw_rad", "lane_width_m", "in_junction", "can_change_left",
+    "can_change_right", "speed_limit_mps",
+)
+"""Road points: lane centrelines resampled every `ROAD_SPACING_M`; flags are 0/1."""
+LIGHT_COLUMNS = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "is_red", "is_yellow", "is_green")
+"""Traffic lights: the box over the controlled lane end (the stop line), its state one-hot."""
+STOP_COLUMNS = ("x_m", "y_m", "yaw_rad", "length_m", "width_m")
+"""Stop signs: the box over the lane end at a stop-controlled link."""
+PEDESTRIAN_COLUMNS = ("x_m", "y_m", "yaw_rad", "speed_mps", "length_m", "width_m")
+ROUTE_COLUMNS = ("x_m", "y_m", "yaw_rad", "lane_width_m")
+"""Route points along the ego's route ahead, every `ROUTE_SPACING_M`, nearest first."""
+
+ROAD_SPACING_M = 4.0
+ROUTE_SPACING_M = 2.0
+OBS_RADIUS_M = 50.0
+"""Vehicles, lights, stops and pedestrians are kept within this distance of the ego."""
+ROAD_RADIUS_M = 100.0
+"""Road points reach twice the observation radius, so a vehicle at 50 m still has its
+50 nearest road points."""
+
+
+@dataclass(frozen=True)
+class Caps:
+    """Fixed array lengths of a Scene (rows per block)."""
+
+    vehicles: int = 100
+    road: int = 1024
+    lights: int = 10
+    stops: int = 10
+    pedestrians: int = 10
+    route: int = 50
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) < 1:
+                raise ValueError(f"Caps.{f.name} must be >= 1")
+
+
+CAPS = Caps()
+
+# block name -> (columns, cap attribute)
+BLOCKS: dict[str, tuple[tuple[str, ...], str]] = {
+    "vehicles": (VEHICLE_COLUMNS, "vehicles"),
+    "road": (ROAD_COLUMNS, "road"),
+    "lights": (LIGHT_COLUMNS, "lights"),
+    "stops": (STOP_COLUMNS, "stops"),
+    "pedestrians": (PEDESTRIAN_COLUMNS, "pedestrians"),
+    "route": (ROUTE_COLUMNS, "route"),
+}
+
+
+def col(block: str, name: str) -> int:
+    """Index of column `name` in `block`, e.g. col("vehicles", "speed_mps") == 3."""
+    return BLOCKS[block][0].index(name)
+
+
+@dataclass
+class Scene:
+    """One tick of the world as a planner sees it.
+
+    Arrays (float32 unless noted), all in the ego frame:
+      vehicles      [Nv, 7]  VEHICLE_COLUMNS, row 0 = ego
+      vehicles_mask [Nv]     bool
+      vehicle_ids   [Nv]     int32, stable per run (ego = 0, padding = -1)
+      road          [Nr, 8]  ROAD_COLUMNS, nearest to the ego first
+      lights        [Nl, 8], stops [Ns, 5], pedestrians [Np, 6], route [Nq, 4]
+      <block>_mask  bool per row
+      goal          [3]      x_m, y_m, yaw_rad of the goal in the ego frame
+    Scalars: run_id, seq (tick index, 0-based), t_s (simulated time since the ego appeared),
+    scenario, seed, dt_s (tick length), and ego_world = [x_m, y_m, yaw_rad, speed_mps]
+    in SUMO's world frame (logging/rendering only).
+    """
+
+    run_id: str
+    seq: int
+    t_s: float
+    vehicles: np.ndarray
+    vehicles_mask: np.ndarray
+    vehicle_ids: np.ndarray
+    road: np.ndarray
+    road_mask: np.ndarray
+    lights: np.ndarray
+    lights_mask: np.ndarray
+    stops: np.ndarray
+    stops_mask: np.ndarray
+    pedestrians: np.ndarray
+    pedestrians_mask: np.ndarray
+    route: np.ndarray
+    route_mask: np.ndarray
+    goal: np.ndarray
+    ego_world: np.ndarray
+    scenario: str = ""
+    seed: int = 0
+    dt_s: float = 0.1
+
+    @property
+    def ego_speed_mps(self) -> float:
+        return float(self.vehicles[0, col("vehicles", "speed_mps")])
+
+    @property
+    def num_vehicles(self) -> int:
+        return int(self.vehicles_mask.sum())
+
+
+def empty_scene(run_id: str = "", seq: int = 0, caps: Caps = CAPS) -> Scene:
+    """A scene with every block padded and masked out (the ego row too)."""
+    arrays: dict[str, np.ndarray] = {}
+    for block, (cols, cap_name) in BLOCKS.items():
+        n = getattr(caps, cap_name)
+        arrays[block] = np.zeros((n, len(cols)), np.float32)
+        arrays[block + "_mask"] = np.zeros(n, bool)
+    return Scene(
+        run_id=run_id, seq=seq, t_s=0.0, vehicle_ids=np.full(caps.vehicles, -1, np.int32),
+        goal=np.zeros(3, np.float32), ego_world=np.zeros(4, np.float64), **arrays,
+    )
+
+
+@dataclass
+class Target:
+    """A planner's answer to one Scene.
+
+    x_m, y_m, yaw_rad: the waypoint to steer to, in the ego frame of the answered scene,
+    about 0.5 s ahead. speed_mps: the speed wanted there. Diagnostics: `mode` (chosen ego
+    mode, -1 if none), `mode_values` [K] (value of every ego mode), `plan` [T, 4] (the planned
+    ego trajectory, x_m, y_m, yaw_rad, speed_mps in the same ego frame), `compute_ms` (the
+    planner's own time for this answer).
+    """
+
+    run_id: str
+    seq: int
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    mode: int = -1
+    mode_values: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
+    plan: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
+    compute_ms: float = 0.0
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap radians to [-pi, pi)."""
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def target_fields_dict(t: Target) -> dict[str, Any]:
+    return {f.name: getattr(t, f.name) for f in dataclasses.fields(t)}
+
+
+# ---- msgpack encoding: arrays as {dtype, shape, bytes}; never pickle ----
+class WireError(ValueError):
+    """A payload that does not satisfy the contract. `code` is stable, for error replies."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+
+def _pack_array(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    return {"__nd__": True, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _to_wire(obj: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        out[f.name] = _pack_array(v) if isinstance(v, np.ndarray) else v
+    return out
+
+
+def encode_scene(scene: Scene) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"schema": SCENE_SCHEMA, **_to_wire(scene)}, use_bin_type=True)
+
+
+def encode_target(target: Target) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"schema": TARGET_SCHEMA, **_to_wire(target)}, use_bin_type=True)
+
+
+_ALLOWED_DTYPES = {"<f4", "<f8", "|b1", "<i4", "<i8"}
+_SCENE_FLOAT_BLOCKS = tuple(BLOCKS) + ("goal",)
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+
+
+def _unpack_array(name: str, v: Any, max_elems: int = 1 << 20) -> np.ndarray:
+    if not isinstance(v, dict) or not v.get("__nd__"):
+        raise WireError("bad_field", f"{name}: expected an array {{dtype, shape, data}}")
+    dtype, shape, data = v.get("dtype"), v.get("shape"), v.get("data")
+    if dtype not in _ALLOWED_DTYPES:
+        raise WireError("bad_dtype", f"{name}: dtype {dtype!r} not allowed")
+    if not isinstance(shape, list) or not all(isinstance(s, int) and 0 <= s <= max_elems for s in shape):
+        raise WireError("bad_shape", f"{name}: shape {shape!r} invalid")
+    if not isinstance(data, (bytes, bytearray)):
+        raise WireError("bad_field", f"{name}: data must be bytes")
+    n = math.prod(shape)
+    if n > max_elems:
+        raise WireError("too_large", f"{name}: {n} elements > cap {max_elems}")
+    dt = np.dtype(dtype)
+    if len(data) != n * dt.itemsize:
+        raise WireError("bad_shape", f"{name}: {len(data)} bytes do not match shape {shape} of {dtype}")
+    return np.frombuffer(data, dt).reshape(shape).copy()
+
+
+def _unpack(data: bytes, schema: str) -> dict[str, Any]:
+    import msgpack
+
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError("bad_payload", "payload must be bytes")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError("too_large", f"payload of {len(data)} bytes > {MAX_PAYLOAD_BYTES}")
+    try:
+        msg = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
+    except Exception as e:  # msgpack raises several unrelated types on garbage
+        raise WireError("bad_msgpack", f"not valid msgpack ({type(e).__name__})") from None
+    if not isinstance(msg, dict):
+        raise WireError("bad_payload", "payload must be a msgpack map")
+    got = msg.get("schema")
+    if got != schema:
+        raise WireError("bad_schema", f"schema {got!r}, expected {schema!r}")
+    return msg
+
+
+def _field_value(msg: dict[str, Any], f: dataclasses.Field, where: str) -> Any:
+    if f.name not in msg:
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            return f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        raise WireError("missing_field", f"{where}: field {f.name!r} missing")
+    return msg[f.name]
+
+
+def _check_scalar(name: str, v: Any, kind: type) -> Any:
+    if kind is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise WireError("bad_field", f"{name}: expected a finite number, got {v!r:.40}")
+        return float(v)
+    if kind is int:
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 2**62:
+            raise WireError("bad_field", f"{name}: expected an integer")
+        return v
+    if not isinstance(v, str) or len(v) > 256:
+        raise WireError("bad_field", f"{name}: expected a string of at most 256 characters")
+    return v
+
+
+_KINDS = {"str": str, "int": int, "float": float}
+
+
+def decode_scene(data: bytes, caps: Caps = CAPS) -> Scene:
+    """Decode and validate a Scene; raises WireError with a stable code on any violation."""
+    msg = _unpack(data, SCENE_SCHEMA)
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(Scene):
+        v = _field_value(msg, f, "scene")
+        kw[f.name] = _check_scalar(f.name, v, _KINDS[f.type]) if f.type in _KINDS else _unpack_array(f.name, v)
+    s = Scene(**kw)
+    validate_scene(s, caps)
+    return s
+
+
+def validate_scene(s: Scene, caps: Caps = CAPS) -> None:
+    """Shapes, dtypes, caps and finiteness of every array of a Scene."""
+    for block, (cols, cap_name) in BLOCKS.items():
+        a, m = getattr(s, block), getattr(s, block + "_mask")
+        cap = getattr(caps, cap_name)
+        if a.ndim != 2 or a.shape[1] != len(cols) or a.dtype != np.float32:
+            raise WireError("bad_shape", f"{block}: expected float32 [N<={cap}, {len(cols)}], got {a.dtype} {list(a.shape)}")
+        if a.shape[0] > cap:
+            raise WireError("too_large", f"{block}: {a.shape[0]} rows > cap {cap}")
+        if m.dtype != bool or m.shape != (a.shape[0],):
+            raise WireError("bad_shape", f"{block}_mask: expected bool [{a.shape[0]}], got {m.dtype} {list(m.shape)}")
+        if not np.isfinite(a).all():
+            raise WireError("not_finite", f"{block}: NaN or inf values")
+    if s.vehicle_ids.dtype != np.int32 or s.vehicle_ids.shape != (s.vehicles.shape[0],):
+        raise WireError("bad_shape", "vehicle_ids: expected int32 [Nv]")
+    for name, n in (("goal", 3), ("ego_world", 4)):
+        a = getattr(s, name)
+        if a.shape != (n,) or a.dtype.kind != "f" or not np.isfinite(a).all():
+            raise WireError("bad_shape", f"{name}: expected {n} finite floats")
+    if s.vehicles.shape[0] == 0 or not s.vehicles_mask[0]:
+        raise WireError("no_ego", "vehicles row 0 must be the (valid) ego")
+    if not 0 < s.dt_s <= 1.0:
+        raise WireError("bad_field", f"dt_s {s.dt_s} out of (0, 1]")
+
+
+def decode_target(data: bytes) -> Target:
+    msg = _unpack(data, TARGET_SCHEMA)
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(Target):
+        v = _field_value(msg, f, "target")
+        if isinstance(v, np.ndarray):
+            kw[f.name] = v
+        elif f.type in _KINDS:
+            kw[f.name] = _check_scalar(f.name, v, _KINDS[f.type])
+        else:
+            kw[f.name] = _unpack_array(f.name, v, max_elems=4096)
+    t = Target(**kw)
+    for name in ("mode_values", "plan"):
+        if not np.isfinite(getattr(t, name)).all():
+            raise WireError("not_finite", f"target.{name}: NaN or inf")
+    return t
