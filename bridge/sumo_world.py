@@ -1,0 +1,171 @@
+"""Every libsumo call of the project lives here.
+
+libsumo allows one simulation per process and is not thread-safe: one `SumoWorld` at a time
+per process; parallel episodes use processes. Poses returned are bounding-box centres in
+SUMO's world frame with yaw in radians (x east, counter-clockwise), not SUMO's front bumper
+and navigational degrees.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+EGO_ID = "ego"
+CONTEXT_RADIUS_M = 60.0  # front-bumper distance; covers 50 m between centres plus a car length
+
+
+class SumoError(RuntimeError):
+    """SUMO refused something (bad network, ego not insertable, ...); the message says what."""
+
+
+@dataclass
+class VehicleState:
+    """Vehicles near the ego at one tick (world frame). Arrays [N]; ids are SUMO's strings."""
+
+    ids: list[str]
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    speed_limit: np.ndarray
+
+
+def _libsumo():
+    import libsumo  # noqa: PLC0415 (imported on first use: nothing happens at import time)
+
+    return libsumo
+
+
+def nav_deg_to_yaw(angle_deg: float) -> float:
+    return math.radians(90.0 - angle_deg)
+
+
+class SumoWorld:
+    """A running headless SUMO simulation (libsumo)."""
+
+    def __init__(self, sumo_args: list[str]):
+        self.ls = _libsumo()
+        try:
+            self.ls.start(["sumo", *sumo_args])
+        except Exception as e:  # libsumo raises FatalTraCIError / TraCIException with SUMO's text
+            raise SumoError(f"SUMO did not start: {e}") from None
+        self._vars = None
+
+    # ---- time ----
+    def step(self) -> None:
+        self.ls.simulationStep()
+
+    def time_s(self) -> float:
+        return float(self.ls.simulation.getTime())
+
+    def close(self) -> None:
+        try:
+            self.ls.close()
+        except Exception:
+            pass
+
+    # ---- the ego ----
+    def add_ego(self, route_id: str, depart_lane: int, depart_pos_m: float, sumo_driven: bool = False) -> None:
+        """Insert the ego now; raises SumoError if SUMO cannot place it (occupied spot, bad lane)."""
+        v = self.ls.vehicle
+        try:
+            v.add(EGO_ID, route_id, typeID="ego", departLane=str(depart_lane), departPos=f"{depart_pos_m:.2f}", departSpeed="0")
+        except Exception as e:
+            raise SumoError(f"ego could not be added: {e}") from None
+        self.step()
+        if EGO_ID not in v.getIDList():
+            raise SumoError("ego could not be inserted (its start position stayed blocked); try another seed or depart position")
+        if not sumo_driven:
+            v.setSpeedMode(EGO_ID, 32)
+            v.setLaneChangeMode(EGO_ID, 0)
+        tc = self.ls.constants
+        self._vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ALLOWED_SPEED]
+        v.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, CONTEXT_RADIUS_M, self._vars)
+
+    def ego_present(self) -> bool:
+        return EGO_ID in self.ls.vehicle.getIDList()
+
+    def ego_pose(self) -> tuple[float, float, float, float]:
+        """(x centre, y centre, yaw, speed) of the ego as SUMO has it."""
+        v = self.ls.vehicle
+        fx, fy = v.getPosition(EGO_ID)
+        yaw = nav_deg_to_yaw(v.getAngle(EGO_ID))
+        half = v.getLength(EGO_ID) / 2
+        return fx - half * math.cos(yaw), fy - half * math.sin(yaw), yaw, float(v.getSpeed(EGO_ID))
+
+    def place_ego(self, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, length_m: float) -> None:
+        """Put the ego's box centre at (x, y) with heading yaw; SUMO maps it to the nearest lane
+        (keepRoute=2: anywhere), drivers then see it as a leader / foe."""
+        fx = x_m + length_m / 2 * math.cos(yaw_rad)
+        fy = y_m + length_m / 2 * math.sin(yaw_rad)
+        v = self.ls.vehicle
+        v.moveToXY(EGO_ID, "", -1, fx, fy, 90.0 - math.degrees(yaw_rad), 2)
+        v.setSpeed(EGO_ID, max(speed_mps, 0.0))
+
+    def ego_lane(self) -> str:
+        return self.ls.vehicle.getLaneID(EGO_ID)
+
+    def ego_allowed_speed(self) -> float:
+        return float(self.ls.vehicle.getAllowedSpeed(EGO_ID))
+
+    # ---- what is around ----
+    def vehicles_near_ego(self) -> VehicleState:
+        """The ego (first) and every vehicle of the ego's context subscription."""
+        tc = self.ls.constants
+        res = self.ls.vehicle.getContextSubscriptionResults(EGO_ID) or {}
+        ids = [EGO_ID] + sorted(k for k in res if k != EGO_ID)
+        n = len(ids)
+        out = {k: np.zeros(n) for k in ("x", "y", "yaw", "speed", "length", "width", "speed_limit")}
+        for i, vid in enumerate(ids):
+            r = res.get(vid)
+            if r is None:  # the ego before its first subscription result
+                r = {var: self._get(vid, var) for var in self._vars}
+            fx, fy = r[tc.VAR_POSITION]
+            yaw = nav_deg_to_yaw(r[tc.VAR_ANGLE])
+            length = r[tc.VAR_LENGTH]
+            out["x"][i] = fx - length / 2 * math.cos(yaw)
+            out["y"][i] = fy - length / 2 * math.sin(yaw)
+            out["yaw"][i] = yaw
+            out["speed"][i] = r[tc.VAR_SPEED]
+            out["length"][i] = length
+            out["width"][i] = r[tc.VAR_WIDTH]
+            out["speed_limit"][i] = r[tc.VAR_ALLOWED_SPEED]
+        return VehicleState(ids=ids, **out)
+
+    def _get(self, vid: str, var: int):
+        tc, v = self.ls.constants, self.ls.vehicle
+        return {
+            tc.VAR_POSITION: v.getPosition, tc.VAR_ANGLE: v.getAngle, tc.VAR_SPEED: v.getSpeed,
+            tc.VAR_LENGTH: v.getLength, tc.VAR_WIDTH: v.getWidth, tc.VAR_ALLOWED_SPEED: v.getAllowedSpeed,
+        }[var](vid)
+
+    def ego_collisions(self) -> list[str]:
+        """Ids of whatever SUMO reports the ego collided with during the last step."""
+        hits = []
+        for c in self.ls.simulation.getCollisions():
+            if c.collider == EGO_ID:
+                hits.append(c.victim)
+            elif c.victim == EGO_ID:
+                hits.append(c.collider)
+        return hits
+
+    def pedestrians_near(self, x: float, y: float, radius_m: float) -> np.ndarray:
+        """[N, 6] x, y, yaw, speed, length, width (world frame) of persons within radius_m."""
+        p = self.ls.person
+        rows = []
+        for pid in p.getIDList():
+            px, py = p.getPosition(pid)
+            if (px - x) ** 2 + (py - y) ** 2 > radius_m**2:
+                continue
+            yaw = nav_deg_to_yaw(p.getAngle(pid))
+            length, width = p.getLength(pid), p.getWidth(pid)
+            rows.append((px - length / 2 * math.cos(yaw), py - length / 2 * math.sin(yaw), yaw, p.getSpeed(pid), length, width))
+        return np.asarray(rows, float).reshape(-1, 6)
+
+    def light_states(self, tls_ids: list[str]) -> dict[str, str]:
+        tl = self.ls.trafficlight
+        return {t: tl.getRedYellowGreenState(t) for t in tls_ids}

@@ -1,0 +1,160 @@
+"""Rule-based drivers (numpy only): the paper's autopilot and its randomised data policy.
+
+Autopilot (reference §7.1), every tick:
+  1. aim at the route point about 0.5 s ahead; target speed = the speed limit (capped by the
+     curvature of the route ahead),
+  2. extrapolate every other vehicle at constant velocity and the ego along its route at the
+     target speed, every 0.1 s up to the look-ahead (`junction_lookahead_s` near a junction,
+     `lookahead_s` elsewhere); if the ego's front half-box (width x `bbox_factor`) meets
+     another box at the same instant: brake,
+  3. a static safety box ahead of the ego: anything inside it: brake.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from planner_service.geometry import boxes_overlap
+from planner_service.planners import register
+from planner_service.planners.base import Planner
+from planner_service.wire import Scene, Target, col
+
+LAT_ACCEL_MPS2 = 3.0  # comfortable lateral acceleration for the curve speed cap
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    junction_lookahead_s: float = 3.0  # reference: 'normal' behaviour, extrapolation_seconds 3.0
+    lookahead_s: float = 1.0  # reference: 20 frames (1 s) outside junctions
+    bbox_factor: float = 1.0
+    target_speed_factor: float = 1.0
+    aim_time_s: float = 0.5
+    step_s: float = 0.1
+    junction_near_m: float = 10.0
+    action_noise: float = 0.0  # std of the noise on the target (m lateral, m/s speed) x 10
+
+    def __post_init__(self) -> None:
+        if self.junction_lookahead_s < 0 or self.lookahead_s < 0 or self.bbox_factor <= 0:
+            raise ValueError("look-aheads must be >= 0 and bbox_factor > 0")
+
+
+def _route_arrays(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Route ahead as poses starting at the ego itself (origin): xy [N+1, 2], yaw, arc length."""
+    r = scene.route[scene.route_mask].astype(np.float64)
+    xy = np.concatenate([[[0.0, 0.0]], r[:, :2]])
+    yaw = np.concatenate([[0.0], r[:, 2]])
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    return xy, yaw, np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _interp_route(xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Poses [len(d), 3] at arc lengths d along the route (clamped to its ends)."""
+    x = np.interp(d, s, xy[:, 0])
+    y = np.interp(d, s, xy[:, 1])
+    yy = np.interp(d, s, np.unwrap(yaw))
+    return np.stack([x, y, yy], 1)
+
+
+class Autopilot(Planner):
+    name = "autopilot"
+
+    def __init__(self, config: AutopilotConfig | None = None, **overrides):
+        self.config = config or AutopilotConfig(**overrides)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, run_id: str, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def info(self) -> dict:
+        return {"planner": self.name, "model": "rule-based", "config": asdict(self.config)}
+
+    def _hazard(self, scene: Scene, xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, v_plan: float, horizon_s: float) -> bool:
+        c = self.config
+        V = scene.vehicles
+        m = scene.vehicles_mask.copy()
+        m[0] = False
+        L, W = float(V[0, col("vehicles", "length_m")]), float(V[0, col("vehicles", "width_m")])
+        others = V[m].astype(np.float64)
+        peds = scene.pedestrians[scene.pedestrians_mask].astype(np.float64)
+        if len(peds):  # same layout for the first 6 columns: x, y, yaw, speed, length, width
+            others = np.concatenate([others[:, :6], peds], 0) if len(others) else peds
+        if len(others) == 0:
+            return False
+        # 3. static safety box ahead (uses the current pose)
+        v = scene.ego_speed_mps
+        ahead = float(np.clip(((v * 3.6) / 10.0) ** 2 / 2.0 + 1.0, 2.0, 4.0))
+        boxes_now = np.concatenate([others[:, :3], others[:, 4:6]], 1)
+        safety = np.array([ahead + L / 2, 0.0, 0.0, L, W])
+        if boxes_overlap(safety[None], boxes_now).any():
+            return True
+        # 2. extrapolation
+        n = int(round(horizon_s / c.step_s))
+        if n <= 0:
+            return False
+        t = np.arange(1, n + 1) * c.step_s  # [T]
+        ego = _interp_route(xy, yaw, s, v_plan * t)
+        # front half-box of the ego: centred L/4 ahead of its centre
+        fx = ego[:, 0] + L / 4 * np.cos(ego[:, 2])
+        fy = ego[:, 1] + L / 4 * np.sin(ego[:, 2])
+        front = np.stack([fx, fy, ego[:, 2], np.full(n, L / 2), np.full(n, W * c.bbox_factor)], 1)  # [T, 5]
+        ox = others[None, :, 0] + others[None, :, 3] * np.cos(others[None, :, 2]) * t[:, None]
+        oy = others[None, :, 1] + others[None, :, 3] * np.sin(others[None, :, 2]) * t[:, None]
+        ob = np.stack([ox, oy, np.broadcast_to(others[None, :, 2], ox.shape),
+                       np.broadcast_to(others[None, :, 4], ox.shape), np.broadcast_to(others[None, :, 5], ox.shape)], -1)
+        return bool(boxes_overlap(front[:, None, :], ob).any())
+
+    def plan(self, scene: Scene) -> Target:
+        c = self.config
+        xy, yaw, s = _route_arrays(scene)
+        v = scene.ego_speed_mps
+        if len(xy) < 3:
+            return Target(scene.run_id, scene.seq, 1.0, 0.0, 0.0, 0.0)
+        v_lim = float(scene.vehicles[0, col("vehicles", "speed_limit_mps")]) * c.target_speed_factor
+        # 1. curvature cap over the distance needed to slow down comfortably
+        look = (s < max(v * 3.0, 15.0)) & (np.arange(len(s)) > 0)  # route points only
+        dyaw = np.abs(np.diff(np.unwrap(yaw[look]))) if look.sum() > 2 else np.zeros(1)
+        ds = np.maximum(np.diff(s[look]), 1e-3) if look.sum() > 2 else np.ones(1)
+        kappa = float(np.max(dyaw / ds)) if len(dyaw) else 0.0
+        v_target = min(v_lim, math.sqrt(LAT_ACCEL_MPS2 / kappa) if kappa > 1e-4 else v_lim)
+        # junction near?
+        road = scene.road[scene.road_mask]
+        jn = road[road[:, col("road", "in_junction")] > 0.5]
+        near_junction = bool(((np.hypot(jn[:, 0], jn[:, 1]) < c.junction_near_m + v) & (jn[:, 0] > -5.0)).any())
+        horizon = c.junction_lookahead_s if near_junction else min(c.lookahead_s, c.junction_lookahead_s)
+        brake = self._hazard(scene, xy, yaw, s, max(v_target, 0.0), horizon)
+        speed = 0.0 if brake else v_target
+        aim = _interp_route(xy, yaw, s, np.array([max(v * c.aim_time_s, 2.0)]))[0]
+        yaw_t = (aim[2] + math.pi) % (2 * math.pi) - math.pi
+        x_t, y_t = float(aim[0]), float(aim[1])
+        if c.action_noise > 0:
+            y_t += float(self.rng.normal(0.0, 10 * c.action_noise))
+            speed = max(0.0, speed + float(self.rng.normal(0.0, 10 * c.action_noise)))
+        return Target(scene.run_id, scene.seq, x_t, y_t, yaw_t, speed, mode=int(brake))
+
+
+@register("autopilot")
+def _autopilot(**kw) -> Planner:
+    return Autopilot(**kw)
+
+
+class DataPolicy(Autopilot):
+    """The autopilot with its look-ahead drawn from U[0.055, 3.055) s and its box factor from
+    {1, 3} per episode, plus small action noise (reference §7.2–7.3)."""
+
+    name = "data_policy"
+
+    def __init__(self, **overrides):
+        super().__init__(AutopilotConfig(action_noise=0.01, **overrides))
+
+    def reset(self, run_id: str, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        la = float(self.rng.uniform(0.0, 3.0) + 0.055)
+        self.config = AutopilotConfig(junction_lookahead_s=la, lookahead_s=min(1.0, la),
+                                      bbox_factor=float(self.rng.choice([1.0, 3.0])), action_noise=0.01)
+
+
+@register("data_policy")
+def _data_policy(**kw) -> Planner:
+    return DataPolicy(**kw)
