@@ -13,6 +13,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("bridge.commands.scenarios", "list the merge scenarios"),
     "run": ("bridge.commands.run", "run one episode (in-process or over Zenoh)"),
     "eval": ("bridge.commands.evaluate", "run a planners x scenarios x seeds grid in parallel"),
+    "serve": ("planner_service.commands.serve", "host a registered planner over Zenoh"),
+    "planners": ("bridge.commands.planners", "list the planners alive on the Zenoh network, with their info"),
+    "watch": ("bridge.commands.watch", "print a live one-line status per running episode"),
+    "replay": ("bridge.commands.replay", "re-run a planner on the scenes of an MCAP recording and diff its targets"),
+    "bench": ("bridge.commands.bench", "benchmarks (transport: encode, decode, round trip over loopback)"),
 }
 
 
@@ -48,4 +53,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from bridge.cli import main as _main  # one UserError class, not a second copy in __main__
+
+    sys.exit(_main())
