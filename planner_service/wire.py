@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -216,14 +217,20 @@ _SCENE_FLOAT_BLOCKS = tuple(BLOCKS) + ("goal",)
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 
 
+MAX_NDIM = 4
+
+
 def _unpack_array(name: str, v: Any, max_elems: int = 1 << 20) -> np.ndarray:
-    if not isinstance(v, dict) or not v.get("__nd__"):
+    if not isinstance(v, dict) or v.get("__nd__") is not True:
         raise WireError("bad_field", f"{name}: expected an array {{dtype, shape, data}}")
     dtype, shape, data = v.get("dtype"), v.get("shape"), v.get("data")
-    if dtype not in _ALLOWED_DTYPES:
-        raise WireError("bad_dtype", f"{name}: dtype {dtype!r} not allowed")
-    if not isinstance(shape, list) or not all(isinstance(s, int) and 0 <= s <= max_elems for s in shape):
-        raise WireError("bad_shape", f"{name}: shape {shape!r} invalid")
+    if not isinstance(dtype, str) or dtype not in _ALLOWED_DTYPES:
+        raise WireError("bad_dtype", f"{name}: dtype {dtype!r:.40} not allowed")
+    if (
+        not isinstance(shape, list) or len(shape) > MAX_NDIM
+        or not all(type(s) is int and 0 <= s <= max_elems for s in shape)
+    ):
+        raise WireError("bad_shape", f"{name}: shape {shape!r:.60} invalid")
     if not isinstance(data, (bytes, bytearray)):
         raise WireError("bad_field", f"{name}: data must be bytes")
     n = math.prod(shape)
@@ -314,6 +321,8 @@ def validate_scene(s: Scene, caps: Caps = CAPS) -> None:
         raise WireError("no_ego", "vehicles row 0 must be the (valid) ego")
     if not 0 < s.dt_s <= 1.0:
         raise WireError("bad_field", f"dt_s {s.dt_s} out of (0, 1]")
+    if s.seq < 0:
+        raise WireError("bad_field", f"seq {s.seq} must be >= 0")
 
 
 def decode_target(data: bytes) -> Target:
@@ -328,7 +337,163 @@ def decode_target(data: bytes) -> Target:
         else:
             kw[f.name] = _unpack_array(f.name, v, max_elems=4096)
     t = Target(**kw)
-    for name in ("mode_values", "plan"):
-        if not np.isfinite(getattr(t, name)).all():
-            raise WireError("not_finite", f"target.{name}: NaN or inf")
+    validate_target(t)
     return t
+
+
+def validate_target(t: Target) -> None:
+    """Shapes, dtypes and finiteness of a Target's diagnostics (scalars are checked on decode)."""
+    for name, ndim, width in (("mode_values", 1, None), ("plan", 2, 4)):
+        a = getattr(t, name)
+        if not isinstance(a, np.ndarray) or a.dtype.kind != "f" or a.ndim != ndim or (width and a.shape[1] != width):
+            want = "[K]" if ndim == 1 else "[T, 4]"
+            raise WireError("bad_shape", f"target.{name}: expected float {want}")
+        if not np.isfinite(a).all():
+            raise WireError("not_finite", f"target.{name}: NaN or inf")
+    for name in ("x_m", "y_m", "yaw_rad", "speed_mps", "compute_ms"):
+        if not math.isfinite(getattr(t, name)):
+            raise WireError("not_finite", f"target.{name}: NaN or inf")
+
+
+# ---- error replies: {schema, code, message}, sent with Query.reply_err ----
+ERROR_SCHEMA = "error/1"
+ERROR_CODES = (
+    # the request did not satisfy the contract (from decode_scene)
+    "bad_payload", "bad_msgpack", "bad_schema", "missing_field", "bad_field", "bad_dtype",
+    "bad_shape", "too_large", "not_finite", "no_ego",
+    # the request's Zenoh encoding names another schema than scene/1
+    "bad_encoding",
+    # the planner raised, or returned a Target that breaks the contract
+    "planner_error",
+    # the service's request queue is full
+    "overloaded",
+)
+"""Stable error codes of an error reply; clients may branch on them."""
+
+
+def encode_error(code: str, message: str, seq: int | None = None) -> bytes:
+    import msgpack
+
+    msg: dict[str, Any] = {"schema": ERROR_SCHEMA, "code": code, "message": message[:1000]}
+    if seq is not None:
+        msg["seq"] = seq
+    return msgpack.packb(msg, use_bin_type=True)
+
+
+def decode_error(data: bytes) -> WireError:
+    """The WireError carried by an error reply (code "bad_reply" if the reply itself is malformed)."""
+    try:
+        msg = _unpack(data, ERROR_SCHEMA)
+        code, message = msg["code"], msg["message"]
+        if not isinstance(code, str) or not isinstance(message, str):
+            raise KeyError
+    except (WireError, KeyError):
+        return WireError("bad_reply", f"malformed error reply ({len(data)} bytes)")
+    return WireError(code, message)
+
+
+# ---- Zenoh key expressions and encodings (DESIGN.md "Zenoh layout") ----
+DEFAULT_NAMESPACE = "p2dbm"
+SCENE_ENCODING = "application/msgpack;" + SCENE_SCHEMA
+TARGET_ENCODING = "application/msgpack;" + TARGET_SCHEMA
+ERROR_ENCODING = "application/msgpack;" + ERROR_SCHEMA
+INFO_ENCODING = "application/json"
+OUTCOME_ENCODING = "application/json"
+SIM_KINDS = ("scene", "target", "outcome")
+_CHUNK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def check_chunk(value: str, what: str) -> str:
+    """`value` if it is a safe key chunk ([A-Za-z0-9_.-], 1-64 characters), else ValueError."""
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise ValueError(f"{what} {value!r} must be 1-64 characters of letters, digits, '_', '.', '-'")
+    return value
+
+
+def check_namespace(ns: str) -> str:
+    """A namespace is one or more safe chunks joined by '/', e.g. "p2dbm" or "ci/job42"."""
+    if not isinstance(ns, str) or not ns or any(not _CHUNK.match(c) for c in ns.split("/")):
+        raise ValueError(f"namespace {ns!r} must be '/'-separated chunks of letters, digits, '_', '.', '-'")
+    return ns
+
+
+def key_chunk(value: str) -> str:
+    """`value` made into a safe key chunk (for run ids, which are not ours to restrict)."""
+    out = re.sub(r"[^A-Za-z0-9_.-]", "_", value)[:64]
+    return out or "_"
+
+
+def plan_key(ns: str, name: str, instance: str) -> str:
+    """Queryable: request = Scene (SCENE_ENCODING), reply = Target or an error reply."""
+    return f"{ns}/planner/{name}/{instance}/plan"
+
+
+def info_key(ns: str, name: str, instance: str) -> str:
+    """Queryable: reply = JSON (INFO_ENCODING) describing the planner instance."""
+    return f"{ns}/planner/{name}/{instance}/info"
+
+
+def alive_key(ns: str, name: str, instance: str) -> str:
+    """Liveliness token of one planner instance: discovery and failure detection."""
+    return f"{ns}/alive/planner/{name}/{instance}"
+
+
+def alive_pattern(ns: str, name: str | None = None) -> str:
+    return f"{ns}/alive/planner/{name or '*'}/*"
+
+
+def parse_alive_key(ns: str, key: str) -> tuple[str, str] | None:
+    """(name, instance) of a liveliness key under `ns`, or None if it is not one."""
+    prefix = f"{ns}/alive/planner/"
+    if not key.startswith(prefix):
+        return None
+    parts = key[len(prefix):].split("/")
+    return (parts[0], parts[1]) if len(parts) == 2 else None
+
+
+def sim_key(ns: str, run_id: str, kind: str) -> str:
+    """Published for monitoring: kind in SIM_KINDS (scene, target: msgpack; outcome: JSON)."""
+    if kind not in SIM_KINDS:
+        raise ValueError(f"sim kind {kind!r} not in {SIM_KINDS}")
+    return f"{ns}/sim/{key_chunk(run_id)}/{kind}"
+
+
+def sim_pattern(ns: str, run_id: str = "*", kind: str = "*") -> str:
+    return f"{ns}/sim/{run_id}/{kind}"
+
+
+def synthetic_scene(run_id: str = "synthetic", seq: int = 0, vehicles: int = 50, road: int = 1000,
+                    seed: int = 0, caps: Caps = CAPS) -> Scene:
+    """A plausible, valid Scene with random content (tests and benchmarks; no SUMO needed).
+
+    Vehicles are scattered within OBS_RADIUS_M of the ego, road points along a few straight
+    lanes; every other block has a couple of rows."""
+    rng = np.random.default_rng(seed)
+    s = empty_scene(run_id, seq, caps)
+    s.scenario, s.seed, s.t_s = "synthetic", seed, round(seq * s.dt_s, 6)
+    v = s.vehicles
+    v[:vehicles, 0:2] = rng.uniform(-OBS_RADIUS_M, OBS_RADIUS_M, (vehicles, 2)) * 0.7
+    v[:vehicles, 2] = rng.uniform(-0.3, 0.3, vehicles)
+    v[:vehicles, 3] = rng.uniform(0, 15, vehicles)
+    v[:vehicles, 4:6] = (4.5, 1.8)
+    v[:vehicles, 6] = 13.9
+    v[0, 0:3] = 0.0
+    s.vehicles_mask[:vehicles] = True
+    s.vehicle_ids[:vehicles] = np.arange(vehicles, dtype=np.int32)
+    r = s.road
+    lane = np.arange(road) % 4
+    r[:road, 0] = (np.arange(road) // 4) * ROAD_SPACING_M / 2 - ROAD_RADIUS_M
+    r[:road, 1] = (lane - 1.5) * 3.2
+    r[:road, 3] = 3.2
+    r[:road, 5] = lane < 3
+    r[:road, 6] = lane > 0
+    r[:road, 7] = 13.9
+    s.road_mask[:road] = True
+    for block, n in (("lights", 1), ("stops", 1), ("pedestrians", 2), ("route", 20)):
+        a = getattr(s, block)
+        a[:n, 0] = np.arange(1, n + 1) * ROUTE_SPACING_M
+        a[:n, 3:] = 1.0
+        getattr(s, block + "_mask")[:n] = True
+    s.goal[:] = (40.0, 0.0, 0.0)
+    s.ego_world[:] = (100.0, 50.0, 0.5, float(v[0, 3]))
+    return s

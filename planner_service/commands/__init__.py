@@ -1,0 +1,1 @@
+"""`p2dbm` subcommands that run on the planner side (no SUMO)."""

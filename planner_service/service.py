@@ -1,0 +1,212 @@
+"""The planner service: hosts one registered planner behind a Zenoh queryable.
+
+Pipeline of one request (`PlannerService.handle`, pure, no Zenoh):
+  1. check the Zenoh encoding names scene/1;
+  2. decode and validate the Scene (wire.decode_scene);
+  3. find the run's planner: one planner object per run_id, built via the registry and
+     `reset(run_id, seed)` on the run's first scene (or when seq goes back to 0);
+  4. a repeated (run_id, seq) gets the cached reply (a retry after a timeout or failover);
+  5. plan, echo run_id and seq, validate and encode the Target.
+Every failure is an error reply {code, message} (wire.ERROR_CODES), and the service keeps serving.
+
+Zenoh side (`start`/`stop`): the plan queryable's callback only enqueues (zenoh_notes.md 6.3);
+`workers` threads drain the queue; the liveliness token is declared last and withdrawn first.
+"""
+from __future__ import annotations
+
+import collections
+import hashlib
+import json
+import os
+import queue
+import socket
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+from planner_service import planners, wire
+
+
+@dataclass
+class _Run:
+    planner: Any
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    last_seq: int = -1
+    last_reply: tuple[bool, bytes] | None = None
+
+
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class PlannerService:
+    """Serve planner `planner` (a registry name) as `<ns>/planner/<name>/<instance>/...`."""
+
+    def __init__(self, planner: str, name: str | None = None, namespace: str = wire.DEFAULT_NAMESPACE,
+                 checkpoint: str | None = None, workers: int = 2, max_runs: int = 64,
+                 queue_size: int = 64, instance: str | None = None):
+        self.planner_name = planner
+        self.name = wire.check_chunk(name or planner, "planner name")
+        self.namespace = wire.check_namespace(namespace)
+        self.instance = wire.check_chunk(instance or uuid.uuid4().hex[:8], "instance")
+        self.kwargs: dict[str, Any] = {"checkpoint": checkpoint} if checkpoint else {}
+        self.checkpoint = checkpoint
+        self.workers, self.max_runs = max(1, workers), max_runs
+        self.plan_key = wire.plan_key(self.namespace, self.name, self.instance)
+        self.info_key = wire.info_key(self.namespace, self.name, self.instance)
+        self._prototype = planners.make(planner, **self.kwargs)  # fails early on a bad name/checkpoint
+        self._checkpoint_sha = file_sha256(checkpoint) if checkpoint else None
+        self._runs: collections.OrderedDict[str, _Run] = collections.OrderedDict()
+        self._runs_lock = threading.Lock()
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._threads: list[threading.Thread] = []
+        self._entities: list[Any] = []
+        self._token: Any = None
+        self.counts = collections.Counter()
+        self.started_unix = time.time()
+
+    # ---- the pure part -------------------------------------------------------------
+    def info(self) -> dict[str, Any]:
+        cfg = self._prototype.info()
+        return {
+            "planner": self.planner_name, "name": self.name, "instance": self.instance,
+            "namespace": self.namespace, "model": cfg.get("model", self.planner_name),
+            "checkpoint": self.checkpoint, "checkpoint_sha256": self._checkpoint_sha,
+            "schemas": {"request": wire.SCENE_SCHEMA, "reply": wire.TARGET_SCHEMA, "error": wire.ERROR_SCHEMA},
+            "config": cfg, "workers": self.workers, "host": socket.gethostname(), "pid": os.getpid(),
+            "started_unix": round(self.started_unix, 3), "runs": len(self._runs),
+            "requests": self.counts["requests"], "errors": self.counts["errors"],
+        }
+
+    def handle(self, payload: bytes | None, encoding: str = wire.SCENE_ENCODING) -> tuple[bool, bytes]:
+        """(True, encoded Target) or (False, encoded error reply). Never raises."""
+        self.counts["requests"] += 1
+        try:
+            ok, body = self._handle(payload, encoding)
+        except Exception as e:  # a bug here must still produce a reply
+            ok, body = False, wire.encode_error("planner_error", f"internal: {type(e).__name__}: {e}")
+        if not ok:
+            self.counts["errors"] += 1
+        return ok, body
+
+    def _handle(self, payload: bytes | None, encoding: str) -> tuple[bool, bytes]:
+        if encoding != wire.SCENE_ENCODING:
+            return False, wire.encode_error("bad_encoding", f"encoding {encoding!r:.80}, expected {wire.SCENE_ENCODING!r}")
+        if payload is None:
+            return False, wire.encode_error("bad_payload", "empty request")
+        try:
+            scene = wire.decode_scene(payload)
+        except wire.WireError as e:
+            return False, wire.encode_error(e.code, e.message)
+        try:
+            run = self._run_for(scene)
+        except Exception as e:
+            return False, wire.encode_error("planner_error", f"building planner {self.planner_name!r}: {e}", scene.seq)
+        with run.lock:
+            if run.last_seq == scene.seq and run.last_reply is not None:
+                return run.last_reply
+            reply = self._plan(run.planner, scene)
+            run.last_seq, run.last_reply = scene.seq, reply
+            return reply
+
+    def _run_for(self, scene: wire.Scene) -> _Run:
+        with self._runs_lock:
+            run = self._runs.get(scene.run_id)
+            if run is not None and not (scene.seq == 0 and run.last_seq > 0):
+                self._runs.move_to_end(scene.run_id)
+                return run
+        planner = planners.make(self.planner_name, **self.kwargs)
+        planner.reset(scene.run_id, scene.seed)
+        run = _Run(planner)
+        with self._runs_lock:
+            self._runs[scene.run_id] = run
+            while len(self._runs) > self.max_runs:
+                self._runs.popitem(last=False)
+        return run
+
+    def _plan(self, planner: Any, scene: wire.Scene) -> tuple[bool, bytes]:
+        t0 = time.perf_counter()
+        try:
+            target = planner.plan(scene)
+        except Exception as e:
+            return False, wire.encode_error("planner_error", f"{type(e).__name__}: {e}", scene.seq)
+        if not isinstance(target, wire.Target):
+            return False, wire.encode_error("planner_error", f"plan() returned {type(target).__name__}, not Target", scene.seq)
+        target.run_id, target.seq = scene.run_id, scene.seq
+        if not target.compute_ms:
+            target.compute_ms = (time.perf_counter() - t0) * 1e3
+        try:
+            body = wire.encode_target(target)
+            wire.decode_target(body)  # never send what a client would reject
+        except (wire.WireError, TypeError, ValueError) as e:
+            return False, wire.encode_error("planner_error", f"invalid Target: {e}", scene.seq)
+        return True, body
+
+    # ---- the Zenoh part ------------------------------------------------------------
+    def start(self, session: Any) -> None:
+        self._entities.append(session.declare_queryable(self.info_key, self._on_info, complete=True))
+        self._entities.append(session.declare_queryable(self.plan_key, self._on_plan, complete=True))
+        for i in range(self.workers):
+            t = threading.Thread(target=self._work, name=f"plan-worker-{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        # announce only once the queryables answer
+        self._token = session.liveliness().declare_token(wire.alive_key(self.namespace, self.name, self.instance))
+
+    def stop(self, join_s: float = 0.5) -> None:
+        """Withdraw the token, stop the workers, undeclare; the caller closes the session."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for _ in self._threads:
+            try:
+                self._queue.put(None, timeout=0.1)
+            except queue.Full:
+                break
+        deadline = time.monotonic() + join_s
+        for t in self._threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        for e in self._entities:
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities.clear()
+
+    def _on_info(self, query: Any) -> None:
+        try:
+            query.reply(self.info_key, json.dumps(self.info()), encoding=wire.INFO_ENCODING)
+        except Exception as e:
+            print(f"p2dbm serve: info reply failed: {e}", file=sys.stderr)
+
+    def _on_plan(self, query: Any) -> None:
+        try:
+            self._queue.put_nowait(query)
+        except queue.Full:
+            self.counts["errors"] += 1
+            query.reply_err(wire.encode_error("overloaded", f"{self._queue.maxsize} requests queued"),
+                            encoding=wire.ERROR_ENCODING)
+
+    def _work(self) -> None:
+        while True:
+            query = self._queue.get()
+            if query is None:
+                return
+            try:
+                with query:  # finalizes the query: the client stops waiting
+                    payload = query.payload.to_bytes() if query.payload is not None else None
+                    encoding = str(query.encoding) if query.encoding is not None else ""
+                    ok, body = self.handle(payload, encoding)
+                    if ok:
+                        query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING)
+                    else:
+                        query.reply_err(body, encoding=wire.ERROR_ENCODING)
+            except Exception as e:  # e.g. the client gave up; keep serving
+                print(f"p2dbm serve: reply failed: {type(e).__name__}: {e}", file=sys.stderr)

@@ -1,0 +1,73 @@
+"""The wire contract: round trips, strict validation with stable codes, keys, error replies."""
+from __future__ import annotations
+
+import collections
+
+import msgpack
+import numpy as np
+import pytest
+
+from planner_service import wire
+from tests.support import malformed_requests
+
+
+def test_scene_round_trip_is_exact():
+    s = wire.synthetic_scene(run_id="r1", seq=7, seed=3)
+    back = wire.decode_scene(wire.encode_scene(s))
+    assert (back.run_id, back.seq, back.scenario, back.seed) == ("r1", 7, "synthetic", 3)
+    for name in ("vehicles", "road", "road_mask", "vehicle_ids", "goal", "ego_world"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(s, name))
+    assert back.vehicles.flags.writeable  # copies, not views over the message bytes
+
+
+def test_target_round_trip_and_shape_checks():
+    t = wire.Target("r", 3, 1.0, 0.5, 0.1, 8.0, mode=2, mode_values=np.ones(6, np.float32),
+                    plan=np.zeros((8, 4), np.float32))
+    back = wire.decode_target(wire.encode_target(t))
+    assert (back.seq, back.mode, back.plan.shape) == (3, 2, (8, 4))
+    t.plan = np.zeros((8, 3), np.float32)
+    with pytest.raises(wire.WireError) as e:
+        wire.decode_target(wire.encode_target(t))
+    assert e.value.code == "bad_shape"
+
+
+def test_every_malformed_request_is_rejected_with_a_stable_code():
+    codes = collections.Counter()
+    for kind, payload in malformed_requests(600, seed=1):
+        with pytest.raises(wire.WireError) as e:
+            wire.decode_scene(payload)
+        assert e.value.code in wire.ERROR_CODES, (kind, e.value)
+        codes[e.value.code] += 1
+    assert {"bad_msgpack", "bad_schema", "missing_field", "bad_dtype", "bad_shape", "not_finite",
+            "too_large", "bad_field", "no_ego"} <= set(codes)
+
+
+def test_oversized_payload_is_rejected_before_parsing():
+    with pytest.raises(wire.WireError) as e:
+        wire.decode_scene(b"\x00" * (wire.MAX_PAYLOAD_BYTES + 1))
+    assert e.value.code == "too_large"
+
+
+def test_unknown_extra_fields_are_ignored():  # adding an optional field keeps the version
+    d = msgpack.unpackb(wire.encode_scene(wire.synthetic_scene()), raw=False)
+    d["future_field"] = [1, 2]
+    assert wire.decode_scene(msgpack.packb(d, use_bin_type=True)).num_vehicles == 50
+
+
+def test_error_reply_round_trip_and_garbage():
+    err = wire.decode_error(wire.encode_error("bad_shape", "road: wrong", seq=4))
+    assert (err.code, err.message) == ("bad_shape", "road: wrong")
+    assert wire.decode_error(b"\xc1junk").code == "bad_reply"
+
+
+def test_key_expressions():
+    assert wire.plan_key("p2dbm", "ap1", "ab12") == "p2dbm/planner/ap1/ab12/plan"
+    assert wire.info_key("ns/x", "ap1", "ab12") == "ns/x/planner/ap1/ab12/info"
+    assert wire.parse_alive_key("p2dbm", wire.alive_key("p2dbm", "ap1", "i1")) == ("ap1", "i1")
+    assert wire.parse_alive_key("p2dbm", "other/alive/planner/a/b") is None
+    assert wire.sim_key("p2dbm", "merge 1/seed*0", "scene") == "p2dbm/sim/merge_1_seed_0/scene"
+    for bad in ("a/b", "*", "", "x" * 65, "$a"):
+        with pytest.raises(ValueError):
+            wire.check_chunk(bad, "name")
+    with pytest.raises(ValueError):
+        wire.check_namespace("a//b")
