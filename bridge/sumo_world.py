@@ -54,6 +54,7 @@ class SumoWorld:
         except Exception as e:  # libsumo raises FatalTraCIError / TraCIException with SUMO's text
             raise SumoError(f"SUMO did not start: {e}") from None
         self._vars = None
+        self.dt_s = float(self.ls.simulation.getDeltaT())
 
     # ---- time ----
     def step(self) -> None:
@@ -69,16 +70,21 @@ class SumoWorld:
             pass
 
     # ---- the ego ----
-    def add_ego(self, route_id: str, depart_lane: int, depart_pos_m: float, sumo_driven: bool = False) -> None:
+    def add_ego(self, route_id: str, depart_lane: int, depart_pos_m: float, sumo_driven: bool = False,
+                max_wait_s: float = 20.0) -> None:
         """Insert the ego now; raises SumoError if SUMO cannot place it (occupied spot, bad lane)."""
         v = self.ls.vehicle
         try:
             v.add(EGO_ID, route_id, typeID="ego", departLane=str(depart_lane), departPos=f"{depart_pos_m:.2f}", departSpeed="0")
         except Exception as e:
             raise SumoError(f"ego could not be added: {e}") from None
-        self.step()
-        if EGO_ID not in v.getIDList():
-            raise SumoError("ego could not be inserted (its start position stayed blocked); try another seed or depart position")
+        for _ in range(int(max_wait_s / self.dt_s)):  # SUMO inserts it once its spot is free
+            self.step()
+            if EGO_ID in v.getIDList():
+                break
+        else:
+            raise SumoError(f"ego could not be inserted: its start position stayed blocked for {max_wait_s:g} s "
+                            "(try another seed or depart position)")
         if not sumo_driven:
             v.setSpeedMode(EGO_ID, 32)
             v.setLaneChangeMode(EGO_ID, 0)

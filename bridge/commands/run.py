@@ -25,10 +25,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
     byo.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
     byo.add_argument("--flow-rate", type=float, default=0.3, metavar="VPS", help="vehicles/s per lane on the ego's route (BYO)")
-    with contextlib.suppress(ImportError):
-        from bridge import client  # noqa: PLC0415  (the Zenoh side adds its own flags)
+    add = _client_fn("add_run_arguments")  # the Zenoh side adds its own flags
+    if add is not None:
+        add(p)
 
-        client.add_run_arguments(p)
+
+def _client_fn(name: str):
+    """Optional hooks of the Zenoh client module (bridge/client.py):
+    add_run_arguments(parser), run_hooks(args) -> list of episode hooks,
+    open_remote_planner(args) -> context manager yielding a planner."""
+    try:
+        from bridge import client  # noqa: PLC0415
+    except ImportError:
+        return None
+    return getattr(client, name, None)
 
 
 def _scenario(args: argparse.Namespace):
@@ -67,11 +77,10 @@ def open_planner(args: argparse.Namespace):
         except (ValueError, FileNotFoundError) as e:
             raise UserError(str(e)) from None
         return
-    try:
-        from bridge import client  # noqa: PLC0415
-    except ImportError:
-        raise UserError("the Zenoh planner client is not available in this build; pass --inproc") from None
-    with client.open_remote_planner(args) as planner:
+    open_remote = _client_fn("open_remote_planner")
+    if open_remote is None:
+        raise UserError("the Zenoh planner client is not available in this build; pass --inproc")
+    with open_remote(args) as planner:
         yield planner
 
 
@@ -86,10 +95,9 @@ def main(args: argparse.Namespace) -> int:
         from bridge.roadmap import RoadMap  # noqa: PLC0415
 
         hooks.append(GifRecorder(args.render, RoadMap.load(scen.net_file)))
-    with contextlib.suppress(ImportError, AttributeError):
-        from bridge import client  # noqa: PLC0415
-
-        hooks += client.run_hooks(args)
+    run_hooks = _client_fn("run_hooks")
+    if run_hooks is not None:
+        hooks += run_hooks(args)
     cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit)
     try:
         with open_planner(args) as planner:
