@@ -1,0 +1,1 @@
+"""The P2DBM forecasting model: featurizer, network, loss, checkpoints (imports torch)."""

@@ -1,0 +1,72 @@
+"""Checkpoints: a weights-only `torch.save` of {"state_dict", "meta_json"}; `meta_json` is a
+JSON string (model/feature/train configs, data provenance, git commit, metrics), so loading
+with `torch.load(weights_only=True)` unpickles no arbitrary objects."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from planner_service.model.config import FeatureConfig, ModelConfig, from_dict
+from planner_service.model.network import P2DBM
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing or unreadable: one line saying what and what to do."""
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """HEAD of the repository holding this file, with '+dirty' if it has local changes."""
+    cwd = repo or Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return head + ("+dirty" if dirty else "") if head else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def save(path: Path, model: P2DBM, meta: dict[str, Any]) -> None:
+    """Atomic write (tmp file + rename): an interrupted save never leaves a broken checkpoint."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {**meta, "model": _asdict(model.cfg), "features": _asdict(model.fc)}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save({"state_dict": model.state_dict(), "meta_json": json.dumps(meta)}, tmp)
+    os.replace(tmp, path)
+
+
+def _asdict(cfg: Any) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(cfg)
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load(path: Path, map_location: str = "cpu") -> tuple[P2DBM, dict[str, Any]]:
+    """-> (model in eval mode, meta). CheckpointError if missing or corrupt."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found: train one with `p2dbm train --out {path}` "
+                              "or pass checkpoint=PATH")
+    try:
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+        meta = json.loads(blob["meta_json"])
+        model = P2DBM(from_dict(ModelConfig, meta["model"]), from_dict(FeatureConfig, meta["features"]))
+        model.load_state_dict(blob["state_dict"])
+    except CheckpointError:
+        raise
+    except Exception as e:  # torch/pickle/json/key errors all mean the same to a user
+        raise CheckpointError(f"checkpoint {path} is corrupt or not a p2dbm checkpoint "
+                              f"({type(e).__name__}: {str(e)[:120]}); retrain it with `p2dbm train`") from None
+    model.eval()
+    return model, meta

@@ -1,0 +1,238 @@
+"""The P2DBM forecasting network (paper III-B; reference 2.2-2.5), one class for the three
+variants: `multimodal` (K learned anchors), `unimodal` (K = 1) and `cvae` (a Gaussian latent in
+place of the anchors, with a posterior that attends to the true future).
+
+Input: a feature batch of torch tensors (planner_service.model.features, batch-first).
+Output `Prediction`, per vehicle i and mode k, in **vehicle i's own current frame**, in the
+featurizer's units (x, y and speed divided by 50, yaw in radians):
+  mean, std [B, A, K, H, 4]  (x, y, yaw, speed - speed_now) at t = 0.5 s ... H * 0.5 s
+  logits    [B, A, K]        mode logits (log P(z | x) up to a constant; zeros for cvae)
+
+For the closed-loop planner: `encode_context(batch)` embeds and projects the static tokens
+(road, lights, stops, pedestrians, route) once; `forward(batch, context=ctx)` then reuses them
+for a batch of B rollouts (ctx built from one scene broadcasts over B).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from planner_service.model.attention import CrossBlock, FeedForward, RelPoseCrossAttention
+from planner_service.model.config import FeatureConfig, ModelConfig
+
+CONTEXT = ("road", "lights", "stops", "peds", "route")
+KINDS = ("veh",) + CONTEXT  # token type ids for the relative-pose MLP
+# non-pose input columns per token type (pose = columns 0-2 always dropped: reference 2.2)
+TYPE_INPUTS = {"ego": 4, "veh": 4, "road": 6, "lights": 5, "stops": 2, "peds": 3, "route": 1}
+
+
+@dataclass
+class Context:
+    """Static tokens of a scene, embedded and projected once (per replan).
+    poses [Bc, Tc, 3], valid [Bc, Tc], kind [Tc]; sizes: tokens per CONTEXT block;
+    enc_kv / dec_kv: per layer, (keys, values) [Bc, Tc, D]."""
+
+    poses: torch.Tensor
+    valid: torch.Tensor
+    kind: torch.Tensor
+    sizes: dict
+    enc_kv: list
+    dec_kv: list
+
+
+@dataclass
+class Prediction:
+    mean: torch.Tensor
+    std: torch.Tensor
+    logits: torch.Tensor
+    post_mu: torch.Tensor | None = None  # cvae: posterior [B, A, latent]
+    post_logstd: torch.Tensor | None = None
+
+
+def _lin_relu(i: int, o: int) -> nn.Module:
+    return nn.Sequential(nn.Linear(i, o), nn.ReLU())
+
+
+def time_encoding(h: int, dim: int) -> torch.Tensor:
+    """Sinusoidal encoding of steps 1..h -> [h, dim]."""
+    t = torch.arange(1, h + 1, dtype=torch.float32)[:, None]
+    f = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(1e4) / dim))
+    pe = torch.zeros(h, dim)
+    pe[:, 0::2], pe[:, 1::2] = torch.sin(t * f), torch.cos(t * f)
+    return pe
+
+
+class P2DBM(nn.Module):
+    def __init__(self, cfg: ModelConfig, features: FeatureConfig = FeatureConfig()):
+        super().__init__()
+        self.cfg, self.fc = cfg, features
+        D, L = cfg.dim, cfg.latent
+        self.embed = nn.ModuleDict({k: _lin_relu(n, D) for k, n in TYPE_INPUTS.items()})
+        self.rel_w1 = nn.Linear(4 + len(KINDS), cfg.rel_hidden)  # (x, y, cos, sin, one-hot type)
+        self.rel_w2 = nn.Linear(cfg.rel_hidden, D)  # linear last layer: folded into W_k, W_v
+        att = lambda: RelPoseCrossAttention(D, cfg.heads, self.rel_w2, cfg.dropout)  # noqa: E731
+        self.enc_attn = nn.ModuleList(att() for _ in range(cfg.enc_layers))
+        self.enc_ff = nn.ModuleList(FeedForward(D, cfg.ff_mult, cfg.dropout) for _ in range(cfg.enc_layers))
+        self.dec_attn = nn.ModuleList(att() for _ in range(cfg.dec_layers))
+        self.dec_self = nn.ModuleList(
+            nn.TransformerEncoderLayer(D, cfg.heads, D * cfg.ff_mult, cfg.dropout, activation="gelu",
+                                       batch_first=True, norm_first=True) for _ in range(cfg.dec_layers))
+        self.traj_head = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, cfg.horizon * 8))
+        self.logit_head = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, 1))
+        self.apply(self._init)
+        if cfg.variant == "cvae":
+            self.z_proj = nn.Linear(L, D)
+            self.post_embed = _lin_relu(5, D)
+            self.post_blocks = nn.ModuleList(CrossBlock(D, cfg.heads, cfg.ff_mult, cfg.dropout)
+                                             for _ in range(cfg.posterior_layers))
+            self.post_out = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, 2 * L))
+            self.register_buffer("time_enc", time_encoding(cfg.horizon, D), persistent=False)
+            for m in (self.z_proj, self.post_embed, self.post_blocks, self.post_out):
+                m.apply(self._init)
+        else:  # reference 2.4: two anchor sets, N(0, 1), not re-initialised
+            self.anchors_ego = nn.Parameter(torch.randn(cfg.modes, D))
+            self.anchors = nn.Parameter(torch.randn(cfg.modes, D))
+
+    @staticmethod
+    def _init(m: nn.Module) -> None:
+        if isinstance(m, nn.Linear):  # reference 2.1: N(0, 0.02), zero bias
+            nn.init.normal_(m.weight, 0.0, 0.02)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+    # ---- static context: embedded and projected once ----
+    def encode_context(self, batch: dict) -> Context:
+        toks, poses, valid, kinds, sizes = [], [], [], [], {}
+        for name in CONTEXT:
+            a = batch[name]
+            toks.append(self.embed[name](a[..., 3:]))
+            poses.append(a[..., :3])
+            valid.append(batch[name + "_mask"])
+            kinds.append(torch.full((a.shape[1],), KINDS.index(name), dtype=torch.long, device=a.device))
+            sizes[name] = a.shape[1]
+        tok = torch.cat(toks, 1)
+        return Context(torch.cat(poses, 1), torch.cat(valid, 1), torch.cat(kinds), sizes,
+                       [layer.project(tok) for layer in self.enc_attn],
+                       [layer.project(tok) for layer in self.dec_attn])
+
+    # ---- per-agent memory slots: which tokens, their pair hiddens, masks ----
+    def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context):
+        """-> idx [B, A, M] (rows of the bank [veh | context]), hp [B, A, M, h], enc/dec masks."""
+        B, A = veh.shape[:2]
+        R = ctx.sizes["road"]
+        cpose, cvalid = ctx.poses.expand(B, -1, -1), ctx.valid.expand(B, -1)
+        k = min(self.fc.road_neighbours, R)
+        d_road = torch.cdist(veh[..., :2], cpose[:, :R, :2])  # [B, A, R]
+        d_road = d_road.masked_fill(~cvalid[:, None, :R], float("inf"))
+        road_idx = d_road.topk(k, dim=-1, largest=False).indices  # [B, A, k]
+        rest = torch.arange(R, cpose.shape[1], device=veh.device)
+        ar = torch.arange(A, device=veh.device)
+        idx = torch.cat([ar.expand(B, A, A), A + road_idx, (A + rest).expand(B, A, -1)], -1)
+        bank_pose = torch.cat([veh[..., :3], cpose], 1)  # [B, T, 3]
+        bank_valid = torch.cat([vmask, cvalid], 1)
+        bi = torch.arange(B, device=veh.device)[:, None, None]
+        pose, valid = bank_pose[bi, idx], bank_valid[bi, idx]  # [B, A, M, 3], [B, A, M]
+        kind = torch.cat([torch.zeros(A, dtype=torch.long, device=veh.device), ctx.kind])
+        kind = kind[idx]  # [B, A, M]
+        # j's pose in i's frame (x, y in units of scale_m)
+        xi, yi, ti = (veh[..., c, None] for c in range(3))
+        dx, dy = pose[..., 0] - xi, pose[..., 1] - yi
+        c, s = torch.cos(ti), torch.sin(ti)
+        x_ij, y_ij, th = c * dx + s * dy, -s * dx + c * dy, pose[..., 2] - ti
+        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)
+        hp = F.relu(self.rel_w1(torch.cat([rel, F.one_hot(kind, len(KINDS)).to(rel.dtype)], -1)))
+        near = x_ij.square() + y_ij.square() <= (self.fc.radius_m / self.fc.scale_m) ** 2
+        base = valid & near
+        is_route = kind == KINDS.index("route")
+        is_ego = (ar == 0)[None, :, None]
+        enc_mask, dec_mask = base & ~is_route, base & (~is_route | is_ego)
+        # a query with nothing to attend to (padding) attends to everything: no NaN
+        enc_mask = enc_mask | ~enc_mask.any(-1, keepdim=True)
+        dec_mask = dec_mask | ~dec_mask.any(-1, keepdim=True)
+        return idx, hp, enc_mask, dec_mask
+
+    def _agents(self, veh: torch.Tensor) -> torch.Tensor:
+        x = veh[..., 3:]
+        is_ego = torch.zeros(veh.shape[1], 1, dtype=torch.bool, device=veh.device)
+        is_ego[0] = True
+        return torch.where(is_ego, self.embed["ego"](x), self.embed["veh"](x))  # [B, A, D]
+
+    def posterior(self, enc: torch.Tensor, fut: torch.Tensor, fut_mask: torch.Tensor):
+        """CVAE q(z | x, future): enc [B, A, D], fut [B, A, H, 4] -> mu, log_std [B, A, latent]."""
+        B, A, D = enc.shape
+        f = torch.stack([fut[..., 0], fut[..., 1], fut[..., 3], torch.cos(fut[..., 2]), torch.sin(fut[..., 2])], -1)
+        mem = (self.post_embed(f) + self.time_enc).reshape(B * A, -1, D)
+        pad = ~fut_mask.reshape(B * A, -1)
+        pad = pad & ~pad.all(-1, keepdim=True)
+        x = enc.reshape(B * A, 1, D)
+        for blk in self.post_blocks:
+            x = blk(x, mem, pad)
+        mu, log_std = self.post_out(x).view(B, A, 2, -1).unbind(2)
+        return mu, log_std.clamp(-6.0, 3.0)
+
+    def forward(self, batch: dict, context: Context | None = None, future: tuple | None = None,
+                num_samples: int = 1, z: torch.Tensor | None = None) -> Prediction:
+        """future = (fut [B, A, H, 4], fut_mask [B, A, H]) for the CVAE posterior (training);
+        without it a CVAE draws `num_samples` latents from the prior (or uses z [B, A, S, latent])."""
+        cfg = self.cfg
+        ctx = context if context is not None else self.encode_context(batch)
+        veh, vmask = batch["veh"], batch["veh_mask"]
+        B, A = veh.shape[:2]
+        idx, hp, enc_mask, dec_mask = self._slots(veh, vmask, ctx)
+        x = self._agents(veh)[:, :, None]  # [B, A, 1, D]
+        for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
+            kv = self._bank(attn.project(x[:, :, 0]), ctx.enc_kv[l], B)
+            x = ff(attn(x, kv, idx, hp, enc_mask))
+        enc = x[:, :, 0]  # [B, A, D]
+        post = None
+        if cfg.variant == "cvae":
+            if z is None:
+                if future is not None:
+                    post = self.posterior(enc, *future)
+                    z = (post[0] + post[1].exp() * torch.randn_like(post[0]))[:, :, None]
+                else:
+                    z = torch.randn(B, A, num_samples, cfg.latent, device=veh.device)
+            q = enc[:, :, None] + self.z_proj(z)
+        else:
+            anchors = torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)
+            q = enc[:, :, None] + anchors  # [B, A, K, D]
+        K = q.shape[2]
+        for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
+            kv = self._bank(attn.project(enc), ctx.dec_kv[l], B)
+            q = attn(q, kv, idx, hp, dec_mask)
+            q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)  # modes of one vehicle only
+        mean, std = self._trajectories(self.traj_head(q).view(B, A, K, cfg.horizon, 8))
+        logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
+        return Prediction(mean, std, logits, *(post or (None, None)))
+
+    @staticmethod
+    def _bank(veh_kv: tuple, ctx_kv: tuple, B: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return tuple(torch.cat([v, c.expand(B, -1, -1)], 1) for v, c in zip(veh_kv, ctx_kv))
+
+    def _trajectories(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-step deltas in the previous predicted waypoint's frame -> poses in the vehicle's
+        current frame (reference 2.5). raw [..., H, 8] -> mean, std [..., H, 4]."""
+        d, log_std = raw[..., :4], raw[..., 4:]
+        yaw = d[..., 2].cumsum(-1)
+        prev = yaw - d[..., 2]
+        c, s = torch.cos(prev), torch.sin(prev)
+        x = (c * d[..., 0] - s * d[..., 1]).cumsum(-1)
+        y = (s * d[..., 0] + c * d[..., 1]).cumsum(-1)
+        mean = torch.stack([x, y, yaw, d[..., 3].cumsum(-1)], -1)
+        return mean, self.cfg.std_min + log_std.clamp(-7.0, 5.0).exp()
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def decay_groups(model: nn.Module, weight_decay: float) -> list[dict]:
+    """AdamW groups: decay on nn.Linear weights only (reference 3.2)."""
+    decay = {id(m.weight) for m in model.modules() if isinstance(m, nn.Linear)}
+    params = list(model.parameters())
+    return [{"params": [p for p in params if id(p) in decay], "weight_decay": weight_decay},
+            {"params": [p for p in params if id(p) not in decay], "weight_decay": 0.0}]
