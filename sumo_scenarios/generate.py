@@ -95,14 +95,15 @@ def onramp_yield() -> Plain:
 
 
 def lane_drop_zipper() -> Plain:
-    """2 lanes drop to 1 at a zipper node; both lanes feed the single lane (links state Z)."""
+    """3 lanes drop to 2 at a zipper node: the right lane (added at A, so the ego starts on it
+    without through traffic) and lane 1 both feed lane 0 (links state Z)."""
     p = Plain()
     p.node("U", -450, 0); p.node("A", -250, 0); p.node("Z", 0, 0, "zipper"); p.node("D", 300, 0)
     p.edge("up", "U", "A", 2, ARTERIAL_MPS, 3)
-    p.edge("main", "A", "Z", 2, ARTERIAL_MPS, 3)
-    p.edge("out", "Z", "D", 1, ARTERIAL_MPS, 3)
-    p.conn("up", "main", 0, 0); p.conn("up", "main", 1, 1)
-    p.conn("main", "out", 0, 0); p.conn("main", "out", 1, 0)
+    p.edge("main", "A", "Z", 3, ARTERIAL_MPS, 3)
+    p.edge("out", "Z", "D", 2, ARTERIAL_MPS, 3)
+    p.conn("up", "main", 0, 1); p.conn("up", "main", 1, 2)
+    p.conn("main", "out", 0, 0); p.conn("main", "out", 1, 0); p.conn("main", "out", 2, 1)
     return p
 
 
@@ -153,14 +154,17 @@ def left_turn_far_stream() -> Plain:
 
 
 def cross_to_exit() -> Plain:
-    """3-lane highway; lane 0 becomes the off-ramp at B, lanes 1-2 continue as 2 lanes."""
+    """3-lane highway; lane 0 becomes the off-ramp at B, lanes 1-2 continue as 2 lanes.
+
+    The left lane is added at A (fed by no lane of `up`), so the ego starts there without
+    through traffic bearing down on it; traffic reaches it only by changing lanes."""
     p = Plain()
     p.node("U", -500, 0); p.node("A", -300, 0); p.node("B", 0, 0); p.node("C", 300, 0); p.node("X", 180, -70)
-    p.edge("up", "U", "A", 3, HIGHWAY_MPS, 3)
+    p.edge("up", "U", "A", 2, HIGHWAY_MPS, 3)
     p.edge("main", "A", "B", 3, HIGHWAY_MPS, 3)
     p.edge("out", "B", "C", 2, HIGHWAY_MPS, 3)
     p.edge("exit", "B", "X", 1, ARTERIAL_MPS, 1, shape=[(0, -12.25), (60, -16), (120, -35), (180, -70)])
-    p.conn("up", "main", 0, 0); p.conn("up", "main", 1, 1); p.conn("up", "main", 2, 2)
+    p.conn("up", "main", 0, 0); p.conn("up", "main", 1, 1)
     p.conn("main", "exit", 0, 0); p.conn("main", "out", 1, 0); p.conn("main", "out", 2, 1)
     return p
 

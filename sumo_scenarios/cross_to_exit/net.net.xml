@@ -6,9 +6,8 @@
     <location netOffset="0.00,0.00" convBoundary="-500.00,-70.00,300.00,0.00" origBoundary="-500.00,-70.00,300.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="27.78" length="0.10" width="3.50" shape="-300.00,-8.75 -300.00,-8.75"/>
-        <lane id=":A_0_1" index="1" speed="27.78" length="0.10" width="3.50" shape="-300.00,-5.25 -300.00,-5.25"/>
-        <lane id=":A_0_2" index="2" speed="27.78" length="0.10" width="3.50" shape="-300.00,-1.75 -300.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="27.78" length="8.96" width="3.50" shape="-304.00,-5.25 -301.52,-5.80 -300.00,-7.00 -298.48,-8.20 -296.00,-8.75"/>
+        <lane id=":A_0_1" index="1" speed="27.78" length="8.96" width="3.50" shape="-304.00,-1.75 -301.52,-2.30 -300.00,-3.50 -298.48,-4.70 -296.00,-5.25"/>
     </edge>
     <edge id=":B_0" function="internal">
         <lane id=":B_0_0" index="0" speed="25.00" length="5.85" width="3.50" shape="-1.31,-8.75 1.12,-14.07"/>
@@ -22,24 +21,22 @@
         <lane id="exit_0" index="0" speed="22.22" length="190.46" width="3.50" shape="1.12,-14.07 59.68,-17.73 119.29,-36.61 179.12,-71.51"/>
     </edge>
     <edge id="main" from="A" to="B" priority="3">
-        <lane id="main_0" index="0" speed="27.78" length="298.69" width="3.50" shape="-300.00,-8.75 -1.31,-8.75"/>
-        <lane id="main_1" index="1" speed="27.78" length="298.69" width="3.50" shape="-300.00,-5.25 -1.31,-5.25"/>
-        <lane id="main_2" index="2" speed="27.78" length="298.69" width="3.50" shape="-300.00,-1.75 -1.31,-1.75"/>
+        <lane id="main_0" index="0" speed="27.78" length="294.69" width="3.50" shape="-296.00,-8.75 -1.31,-8.75"/>
+        <lane id="main_1" index="1" speed="27.78" length="294.69" width="3.50" shape="-296.00,-5.25 -1.31,-5.25"/>
+        <lane id="main_2" index="2" speed="27.78" length="294.69" width="3.50" shape="-296.00,-1.75 -1.31,-1.75"/>
     </edge>
     <edge id="out" from="B" to="C" priority="3">
         <lane id="out_0" index="0" speed="27.78" length="298.22" width="3.50" shape="1.67,-5.25 300.00,-5.25"/>
         <lane id="out_1" index="1" speed="27.78" length="298.22" width="3.50" shape="1.89,-1.75 300.00,-1.75"/>
     </edge>
     <edge id="up" from="U" to="A" priority="3">
-        <lane id="up_0" index="0" speed="27.78" length="200.00" width="3.50" shape="-500.00,-8.75 -300.00,-8.75"/>
-        <lane id="up_1" index="1" speed="27.78" length="200.00" width="3.50" shape="-500.00,-5.25 -300.00,-5.25"/>
-        <lane id="up_2" index="2" speed="27.78" length="200.00" width="3.50" shape="-500.00,-1.75 -300.00,-1.75"/>
+        <lane id="up_0" index="0" speed="27.78" length="196.00" width="3.50" shape="-500.00,-5.25 -304.00,-5.25"/>
+        <lane id="up_1" index="1" speed="27.78" length="196.00" width="3.50" shape="-500.00,-1.75 -304.00,-1.75"/>
     </edge>
 
-    <junction id="A" type="priority" x="-300.00" y="0.00" incLanes="up_0 up_1 up_2" intLanes=":A_0_0 :A_0_1 :A_0_2" shape="-300.00,0.00 -300.00,-10.50 -300.00,0.00">
-        <request index="0" response="000" foes="000" cont="0"/>
-        <request index="1" response="000" foes="000" cont="0"/>
-        <request index="2" response="000" foes="000" cont="0"/>
+    <junction id="A" type="priority" x="-300.00" y="0.00" incLanes="up_0 up_1" intLanes=":A_0_0 :A_0_1" shape="-296.00,0.00 -296.00,-10.50 -299.04,-9.59 -300.96,-7.91 -302.19,-7.26 -304.00,-7.00 -304.00,0.00">
+        <request index="0" response="00" foes="00" cont="0"/>
+        <request index="1" response="00" foes="00" cont="0"/>
     </junction>
     <junction id="B" type="priority" x="0.00" y="0.00" incLanes="main_0 main_1 main_2" intLanes=":B_0_0 :B_1_0 :B_1_1" shape="2.00,0.00 1.01,-15.82 -1.31,-10.50 -1.31,0.00">
         <request index="0" response="000" foes="000" cont="0"/>
@@ -47,7 +44,7 @@
         <request index="2" response="000" foes="000" cont="0"/>
     </junction>
     <junction id="C" type="dead_end" x="300.00" y="0.00" incLanes="out_0 out_1" intLanes="" shape="300.00,-7.00 300.00,0.00"/>
-    <junction id="U" type="dead_end" x="-500.00" y="0.00" incLanes="" intLanes="" shape="-500.00,0.00 -500.00,-10.50"/>
+    <junction id="U" type="dead_end" x="-500.00" y="0.00" incLanes="" intLanes="" shape="-500.00,0.00 -500.00,-7.00"/>
     <junction id="X" type="dead_end" x="180.00" y="-70.00" incLanes="exit_0" intLanes="" shape="178.24,-73.02 180.00,-70.00"/>
 
     <connection from="main" to="exit" fromLane="0" toLane="0" via=":B_0_0" dir="s" state="M"/>
@@ -55,11 +52,9 @@
     <connection from="main" to="out" fromLane="2" toLane="1" via=":B_1_1" dir="s" state="M"/>
     <connection from="up" to="main" fromLane="0" toLane="0" via=":A_0_0" dir="s" state="M"/>
     <connection from="up" to="main" fromLane="1" toLane="1" via=":A_0_1" dir="s" state="M"/>
-    <connection from="up" to="main" fromLane="2" toLane="2" via=":A_0_2" dir="s" state="M"/>
 
     <connection from=":A_0" to="main" fromLane="0" toLane="0" dir="s" state="M"/>
     <connection from=":A_0" to="main" fromLane="1" toLane="1" dir="s" state="M"/>
-    <connection from=":A_0" to="main" fromLane="2" toLane="2" dir="s" state="M"/>
     <connection from=":B_0" to="exit" fromLane="0" toLane="0" dir="s" state="M"/>
     <connection from=":B_1" to="out" fromLane="0" toLane="0" dir="s" state="M"/>
     <connection from=":B_1" to="out" fromLane="1" toLane="1" dir="s" state="M"/>

@@ -6,45 +6,51 @@
     <location netOffset="0.00,0.00" convBoundary="-450.00,0.00,300.00,0.00" origBoundary="-450.00,0.00,300.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="22.22" length="0.10" width="3.50" shape="-250.00,-5.25 -250.00,-5.25"/>
-        <lane id=":A_0_1" index="1" speed="22.22" length="0.10" width="3.50" shape="-250.00,-1.75 -250.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="22.22" length="8.00" width="3.50" shape="-254.00,-5.25 -246.00,-5.25"/>
+        <lane id=":A_0_1" index="1" speed="22.22" length="8.00" width="3.50" shape="-254.00,-1.75 -246.00,-1.75"/>
     </edge>
     <edge id=":Z_0" function="internal">
-        <lane id=":Z_0_0" index="0" speed="22.22" length="8.48" width="3.50" shape="-4.00,-5.25 -1.52,-4.70 0.00,-3.50 1.52,-2.30 4.00,-1.75"/>
-        <lane id=":Z_0_1" index="1" speed="22.22" length="8.48" width="3.50" shape="-4.00,-1.75 4.00,-1.75"/>
+        <lane id=":Z_0_0" index="0" speed="22.22" length="8.32" width="3.50" shape="-4.00,-8.75 -1.52,-8.20 0.00,-7.00 1.52,-5.80 4.00,-5.25"/>
+        <lane id=":Z_0_1" index="1" speed="22.22" length="8.32" width="3.50" shape="-4.00,-5.25 4.00,-5.25"/>
+        <lane id=":Z_0_2" index="2" speed="22.22" length="8.32" width="3.50" shape="-4.00,-1.75 4.00,-1.75"/>
     </edge>
 
     <edge id="main" from="A" to="Z" priority="3">
-        <lane id="main_0" index="0" speed="22.22" length="246.00" width="3.50" shape="-250.00,-5.25 -4.00,-5.25"/>
-        <lane id="main_1" index="1" speed="22.22" length="246.00" width="3.50" shape="-250.00,-1.75 -4.00,-1.75"/>
+        <lane id="main_0" index="0" speed="22.22" length="242.00" width="3.50" shape="-246.00,-8.75 -4.00,-8.75"/>
+        <lane id="main_1" index="1" speed="22.22" length="242.00" width="3.50" shape="-246.00,-5.25 -4.00,-5.25"/>
+        <lane id="main_2" index="2" speed="22.22" length="242.00" width="3.50" shape="-246.00,-1.75 -4.00,-1.75"/>
     </edge>
     <edge id="out" from="Z" to="D" priority="3">
-        <lane id="out_0" index="0" speed="22.22" length="296.00" width="3.50" shape="4.00,-1.75 300.00,-1.75"/>
+        <lane id="out_0" index="0" speed="22.22" length="296.00" width="3.50" shape="4.00,-5.25 300.00,-5.25"/>
+        <lane id="out_1" index="1" speed="22.22" length="296.00" width="3.50" shape="4.00,-1.75 300.00,-1.75"/>
     </edge>
     <edge id="up" from="U" to="A" priority="3">
-        <lane id="up_0" index="0" speed="22.22" length="200.00" width="3.50" shape="-450.00,-5.25 -250.00,-5.25"/>
-        <lane id="up_1" index="1" speed="22.22" length="200.00" width="3.50" shape="-450.00,-1.75 -250.00,-1.75"/>
+        <lane id="up_0" index="0" speed="22.22" length="196.00" width="3.50" shape="-450.00,-5.25 -254.00,-5.25"/>
+        <lane id="up_1" index="1" speed="22.22" length="196.00" width="3.50" shape="-450.00,-1.75 -254.00,-1.75"/>
     </edge>
 
-    <junction id="A" type="priority" x="-250.00" y="0.00" incLanes="up_0 up_1" intLanes=":A_0_0 :A_0_1" shape="-250.00,0.00 -250.00,-7.00 -250.00,0.00">
+    <junction id="A" type="priority" x="-250.00" y="0.00" incLanes="up_0 up_1" intLanes=":A_0_0 :A_0_1" shape="-246.00,0.00 -246.00,-10.50 -249.04,-9.59 -250.96,-7.91 -252.19,-7.26 -254.00,-7.00 -254.00,0.00">
         <request index="0" response="00" foes="00" cont="0"/>
         <request index="1" response="00" foes="00" cont="0"/>
     </junction>
-    <junction id="D" type="dead_end" x="300.00" y="0.00" incLanes="out_0" intLanes="" shape="300.00,-3.50 300.00,0.00"/>
+    <junction id="D" type="dead_end" x="300.00" y="0.00" incLanes="out_0 out_1" intLanes="" shape="300.00,-7.00 300.00,0.00"/>
     <junction id="U" type="dead_end" x="-450.00" y="0.00" incLanes="" intLanes="" shape="-450.00,0.00 -450.00,-7.00"/>
-    <junction id="Z" type="zipper" x="0.00" y="0.00" incLanes="main_0 main_1" intLanes=":Z_0_0 :Z_0_1" shape="4.00,0.00 4.00,-3.50 0.96,-4.41 -0.96,-6.09 -2.19,-6.74 -4.00,-7.00 -4.00,0.00">
-        <request index="0" response="10" foes="10" cont="0"/>
-        <request index="1" response="01" foes="01" cont="0"/>
+    <junction id="Z" type="zipper" x="0.00" y="0.00" incLanes="main_0 main_1 main_2" intLanes=":Z_0_0 :Z_0_1 :Z_0_2" shape="4.00,0.00 4.00,-7.00 0.96,-7.91 -0.96,-9.59 -2.19,-10.24 -4.00,-10.50 -4.00,0.00">
+        <request index="0" response="010" foes="010" cont="0"/>
+        <request index="1" response="001" foes="001" cont="0"/>
+        <request index="2" response="000" foes="000" cont="0"/>
     </junction>
 
     <connection from="main" to="out" fromLane="0" toLane="0" via=":Z_0_0" dir="s" state="Z"/>
     <connection from="main" to="out" fromLane="1" toLane="0" via=":Z_0_1" dir="s" state="Z"/>
-    <connection from="up" to="main" fromLane="0" toLane="0" via=":A_0_0" dir="s" state="M"/>
-    <connection from="up" to="main" fromLane="1" toLane="1" via=":A_0_1" dir="s" state="M"/>
+    <connection from="main" to="out" fromLane="2" toLane="1" keepClear="0" via=":Z_0_2" dir="s" state="M"/>
+    <connection from="up" to="main" fromLane="0" toLane="1" via=":A_0_0" dir="s" state="M"/>
+    <connection from="up" to="main" fromLane="1" toLane="2" via=":A_0_1" dir="s" state="M"/>
 
-    <connection from=":A_0" to="main" fromLane="0" toLane="0" dir="s" state="M"/>
-    <connection from=":A_0" to="main" fromLane="1" toLane="1" dir="s" state="M"/>
+    <connection from=":A_0" to="main" fromLane="0" toLane="1" dir="s" state="M"/>
+    <connection from=":A_0" to="main" fromLane="1" toLane="2" dir="s" state="M"/>
     <connection from=":Z_0" to="out" fromLane="0" toLane="0" dir="s" state="M"/>
     <connection from=":Z_0" to="out" fromLane="1" toLane="0" dir="s" state="M"/>
+    <connection from=":Z_0" to="out" fromLane="2" toLane="1" dir="s" state="M"/>
 
 </net>

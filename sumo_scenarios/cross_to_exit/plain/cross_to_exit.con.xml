@@ -2,7 +2,6 @@
 <connections>
     <connection from="up" to="main" fromLane="0" toLane="0"/>
     <connection from="up" to="main" fromLane="1" toLane="1"/>
-    <connection from="up" to="main" fromLane="2" toLane="2"/>
     <connection from="main" to="exit" fromLane="0" toLane="0"/>
     <connection from="main" to="out" fromLane="1" toLane="0"/>
     <connection from="main" to="out" fromLane="2" toLane="1"/>
