@@ -1,0 +1,130 @@
+"""Training-data collection: episodes of a driver in parallel processes, a Scene every 0.5 s.
+
+Layout of OUT/: train/ and val/ with one file per episode, `<scenario>__s<seed>.scenes`: the
+`encode_scene` payloads (msgpack bin objects, concatenated) of every 5th tick (0.5 s), in
+order; manifest.json (command, seeds, counts). Crashed and stalled episodes stay in, as in the
+paper. Train seeds start at `--seeds` (>= 1000, never the benchmark's 0-19); validation seeds
+start at VAL_SEED_OFFSET. An interrupted collection resumes: finished files are kept.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import sys
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+SAVE_EVERY_TICKS = 5  # 0.5 s at dt = 0.1 s (reference: --save_rate 5 at 10 FPS)
+VAL_SEED_OFFSET = 900_000
+MIN_TRAIN_SEED = 1000
+
+
+@dataclass(frozen=True)
+class CollectJob:
+    planner: str
+    scenario: str
+    seed: int
+    path: Path
+
+
+class _SceneSaver:
+    def __init__(self) -> None:
+        self.payloads: list[bytes] = []
+
+    def on_scene(self, scene) -> None:
+        from planner_service.wire import encode_scene  # noqa: PLC0415
+
+        if scene.seq % SAVE_EVERY_TICKS == 0:
+            self.payloads.append(encode_scene(scene))
+
+
+def collect_job(job: CollectJob) -> tuple[str, int, str]:
+    """Worker: run one episode, write its scenes file; returns (file name, scenes, outcome)."""
+    import msgpack  # noqa: PLC0415
+
+    from bridge.episode import EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
+    from planner_service import planners  # noqa: PLC0415
+
+    saver = _SceneSaver()
+    try:
+        r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planners.make(job.planner), [saver])
+        outcome = r["outcome"]
+    except SumoError:
+        outcome = "error"
+    tmp = job.path.with_suffix(".tmp")
+    job.path.parent.mkdir(parents=True, exist_ok=True)
+    with tmp.open("wb") as f:
+        for p in saver.payloads:
+            f.write(msgpack.packb(p, use_bin_type=True))
+    tmp.replace(job.path)
+    return job.path.name, len(saver.payloads), outcome
+
+
+def count_scenes(path: Path) -> int:
+    import msgpack  # noqa: PLC0415
+
+    with path.open("rb") as f:
+        return sum(1 for _ in msgpack.Unpacker(f, max_buffer_size=64 << 20))
+
+
+def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path):
+    seed = first_seed
+    while True:  # round-robin over scenarios so every scenario gets its share
+        for s in scenarios:
+            yield CollectJob(planner, s, seed, folder / f"{s}__s{seed}.scenes")
+        seed += 1
+
+
+def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: int, folder: Path, workers: int,
+                  desc: str) -> dict:
+    from tqdm import tqdm  # noqa: PLC0415
+
+    folder.mkdir(parents=True, exist_ok=True)
+    have = {p.name: count_scenes(p) for p in folder.glob("*.scenes")}
+    total = sum(have.values())
+    outcomes: dict[str, int] = {}
+    bar = tqdm(total=samples, initial=min(total, samples), desc=desc, unit="scene", dynamic_ncols=True, file=sys.stderr)
+    gen = _jobs(planner, scenarios, first_seed, folder)
+    seeds_used: set[int] = set()
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
+        futs: dict = {}
+
+        def submit_more() -> None:
+            while len(futs) < 2 * max(1, workers) and total < samples:
+                job = next(gen)
+                if job.path.name in have:
+                    seeds_used.add(job.seed)
+                    continue
+                futs[pool.submit(collect_job, job)] = job
+                seeds_used.add(job.seed)
+
+        submit_more()
+        while futs:
+            done, _ = wait(futs, return_when=FIRST_COMPLETED)
+            for f in done:
+                futs.pop(f)
+                name, n, outcome = f.result()
+                have[name] = n
+                total += n
+                outcomes[outcome] = outcomes.get(outcome, 0) + 1
+                bar.update(min(n, max(0, samples - bar.n)))
+                bar.set_postfix(outcomes)
+            submit_more()
+    bar.close()
+    return {"scenes": total, "episodes": len(have), "seeds": [min(seeds_used), max(seeds_used)] if seeds_used else [],
+            "outcomes_this_run": outcomes}
+
+
+def collect(planner: str, scenarios: list[str], first_seed: int, samples: int, val_samples: int, out: Path,
+            workers: int, command: str) -> dict:
+    if first_seed < MIN_TRAIN_SEED:
+        raise ValueError(f"collection seeds must start at >= {MIN_TRAIN_SEED}: 0-19 are the benchmark")
+    manifest = {"command": command, "planner": planner, "scenarios": scenarios, "save_every_ticks": SAVE_EVERY_TICKS,
+                "dt_s": 0.1 * SAVE_EVERY_TICKS}
+    manifest["train"] = collect_split(planner, scenarios, first_seed, samples, out / "train", workers, "train")
+    manifest["val"] = collect_split(planner, scenarios, VAL_SEED_OFFSET + first_seed, val_samples, out / "val",
+                                    workers, "val")
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest

@@ -1,0 +1,46 @@
+"""`p2dbm collect`: training data from a driver (default data_policy), resumable.
+
+    p2dbm collect --planner data_policy --seeds 1000- --samples 20000 --val-samples 2000 --workers 2 --out data/collect
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", default="data_policy", help="the driver that generates the data")
+    p.add_argument("--seeds", default="1000-", help="first seed, as 'N-' (seeds N, N+1, ... until enough samples)")
+    p.add_argument("--samples", type=int, default=20000, help="training scenes to collect (0.5 s apart)")
+    p.add_argument("--val-samples", type=int, default=None, help="validation scenes (default: samples / 10)")
+    p.add_argument("--scenarios", default="all", help="comma-separated scenario names, or 'all'")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes, one SUMO each")
+    p.add_argument("--out", type=Path, default=Path("data/collect"))
+
+
+def main(args: argparse.Namespace) -> int:
+    import sumo_scenarios  # noqa: PLC0415
+    from bridge.cli import UserError  # noqa: PLC0415
+    from bridge.collect import MIN_TRAIN_SEED, collect  # noqa: PLC0415
+    from planner_service import planners  # noqa: PLC0415
+
+    if args.planner not in planners.names():
+        raise UserError(f"unknown planner {args.planner!r}; valid: {', '.join(planners.names())}")
+    spec = args.seeds.rstrip("-").split("-")[0]
+    if not spec.isdigit() or int(spec) < MIN_TRAIN_SEED:
+        raise UserError(f"--seeds must start at an integer >= {MIN_TRAIN_SEED} (0-19 are the benchmark), got {args.seeds!r}")
+    all_s = sumo_scenarios.names()
+    scen = all_s if args.scenarios == "all" else [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    bad = [s for s in scen if s not in all_s]
+    if bad or not scen:
+        raise UserError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(all_s)}")
+    if args.samples < 1:
+        raise UserError("--samples must be >= 1")
+    val = args.val_samples if args.val_samples is not None else max(1, args.samples // 10)
+    cmd = "p2dbm collect " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    m = collect(args.planner, scen, int(spec), args.samples, val, args.out, args.workers, cmd)
+    print(f"train: {m['train']['scenes']} scenes in {m['train']['episodes']} episodes; "
+          f"val: {m['val']['scenes']} scenes in {m['val']['episodes']} episodes -> {args.out}")
+    return 0
