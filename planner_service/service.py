@@ -5,7 +5,7 @@ Pipeline of one request (`PlannerService.handle`, pure, no Zenoh):
   2. decode and validate the Scene (wire.decode_scene);
   3. find the run's planner: one planner object per run_id, built via the registry and
      `reset(run_id, seed)` on the run's first scene (or when seq goes back to 0);
-  4. a repeated (run_id, seq) gets the cached reply (a retry after a timeout or failover);
+  4. a repeated request (same run_id, seq and bytes: a retry) gets the cached reply;
   5. plan, echo run_id and seq, validate and encode the Target.
 Every failure is an error reply {code, message} (wire.ERROR_CODES), and the service keeps serving.
 
@@ -35,6 +35,7 @@ class _Run:
     planner: Any
     lock: threading.Lock = field(default_factory=threading.Lock)
     last_seq: int = -1
+    last_digest: bytes = b""
     last_reply: tuple[bool, bytes] | None = None
 
 
@@ -105,21 +106,24 @@ class PlannerService:
             scene = wire.decode_scene(payload)
         except wire.WireError as e:
             return False, wire.encode_error(e.code, e.message)
+        digest = hashlib.blake2b(payload, digest_size=16).digest()
         try:
-            run = self._run_for(scene)
+            run = self._run_for(scene, digest)
         except Exception as e:
             return False, wire.encode_error("planner_error", f"building planner {self.planner_name!r}: {e}", scene.seq)
         with run.lock:
-            if run.last_seq == scene.seq and run.last_reply is not None:
+            if (run.last_seq, run.last_digest) == (scene.seq, digest) and run.last_reply is not None:
                 return run.last_reply
             reply = self._plan(run.planner, scene)
-            run.last_seq, run.last_reply = scene.seq, reply
+            run.last_seq, run.last_digest, run.last_reply = scene.seq, digest, reply
             return reply
 
-    def _run_for(self, scene: wire.Scene) -> _Run:
+    def _run_for(self, scene: wire.Scene, digest: bytes) -> _Run:
+        """The run's planner; a fresh one for a new run_id, or when a run restarts at seq 0."""
         with self._runs_lock:
             run = self._runs.get(scene.run_id)
-            if run is not None and not (scene.seq == 0 and run.last_seq > 0):
+            restart = scene.seq == 0 and run is not None and (run.last_seq, run.last_digest) != (0, digest)
+            if run is not None and not restart:
                 self._runs.move_to_end(scene.run_id)
                 return run
         planner = planners.make(self.planner_name, **self.kwargs)

@@ -1,0 +1,399 @@
+"""The bridge's Zenoh client: find planners, ask them for targets, survive their failures.
+
+- `Discovery`: the set of alive planner instances, from liveliness tokens (a killed planner
+  disappears within milliseconds, a hung one after the link lease, transport.LEASE_MS).
+- `RemotePlanner`: the episode runner's planner object (reset/plan/stats/close). Each scene is
+  one query to one instance, sticky per run, with `consolidation=NONE` and a deadline.
+  * lockstep (default): wait up to `timeout_s` for every target: the simulation runs at the
+    planner's pace and the episode equals the in-process one on the same seed;
+  * realtime: wait at most `deadline_s` (one tick); a late target is replaced by the last one
+    received (re-labelled with the current seq) and counted in `stats()["deadline_misses"]`;
+    at most one request is in flight, so a slow planner never builds a backlog. The first
+    target of a run is always waited for (there is nothing to fall back on).
+  No reply (the instance died) or a timeout (it hung): fail over to another alive instance of
+  the same name, else raise `PlannerUnavailable` (the episode ends `planner_unavailable`).
+- `spawn_planner`: start `p2dbm serve` as a subprocess (never a fork: zenoh_notes.md 6.1).
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from planner_service import wire
+
+EXIT_PLANNER_UNAVAILABLE = 3
+"""Exit code of `p2dbm run` when the episode ended because no planner answered."""
+
+
+class PlannerUnavailable(RuntimeError):
+    """No alive instance of the planner answered (none found, all died, or all hung)."""
+
+
+class PlannerError(RuntimeError):
+    """The planner rejected the scene or sent a malformed target: a bug or a version mismatch."""
+
+
+class Discovery:
+    """Alive planner instances under a namespace, kept current by a liveliness subscriber."""
+
+    def __init__(self, session: Any, namespace: str):
+        self.namespace = namespace
+        self._alive: set[tuple[str, str]] = set()
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._sub = session.liveliness().declare_subscriber(
+            wire.alive_pattern(namespace), self._on_sample, history=True)
+
+    def _on_sample(self, sample: Any) -> None:  # zenoh callback thread: Python state only
+        import zenoh
+
+        key = wire.parse_alive_key(self.namespace, str(sample.key_expr))
+        if key is None:
+            return
+        with self._changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            self._changed.notify_all()
+
+    def alive(self) -> list[tuple[str, str]]:
+        with self._lock:
+            return sorted(self._alive)
+
+    def instances(self, name: str) -> list[str]:
+        with self._lock:
+            return sorted(i for n, i in self._alive if n == name)
+
+    def wait_for(self, name: str, timeout_s: float) -> list[str]:
+        """Instances of `name`, waiting up to timeout_s for the first one."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while True:
+                found = sorted(i for n, i in self._alive if n == name)
+                left = deadline - time.monotonic()
+                if found or left <= 0:
+                    return found
+                self._changed.wait(left)
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+def query_info(session: Any, namespace: str, name: str, instance: str, timeout_s: float = 1.0) -> dict | None:
+    """The JSON info of one instance, or None if it does not answer."""
+    import zenoh
+
+    for r in session.get(wire.info_key(namespace, name, instance), timeout=timeout_s,
+                         consolidation=zenoh.ConsolidationMode.NONE):
+        if r.ok is not None:
+            try:
+                return json.loads(r.ok.payload.to_string())
+            except ValueError:
+                return None
+    return None
+
+
+class _Gone(Exception):
+    """This instance did not answer (no reply or timeout): try another one."""
+
+
+class RemotePlanner:
+    """A planner over Zenoh with a deadline and failover; see the module docstring."""
+
+    def __init__(self, session: Any, discovery: Discovery, name: str, namespace: str,
+                 timeout_s: float = 10.0, realtime: bool = False, deadline_s: float = 0.1,
+                 spawned: "SpawnedPlanner | None" = None):
+        self.session, self.discovery = session, discovery
+        self.name, self.namespace = name, namespace
+        self.timeout_s, self.realtime, self.deadline_s = timeout_s, realtime, deadline_s
+        self.spawned = spawned
+        self.run_id, self.seed = "", 0
+        self._current: str | None = None
+        self._failed: set[str] = set()
+        self._rtts_ms: list[float] = []
+        self._counts = {"requests": 0, "failovers": 0, "deadline_misses": 0, "late_replies": 0}
+        self._used: list[str] = []
+        self._pool = cf.ThreadPoolExecutor(1, thread_name_prefix="plan-request") if realtime else None
+        self._pending: cf.Future | None = None
+        self._last: wire.Target | None = None
+
+    def reset(self, run_id: str, seed: int) -> None:
+        self.run_id, self.seed = run_id, seed
+        self._last, self._pending = None, None
+
+    # ---- one request ---------------------------------------------------------------
+    def _pick(self) -> str:
+        alive = [i for i in self.discovery.instances(self.name) if i not in self._failed]
+        if self._current in alive:
+            return self._current  # type: ignore[return-value]
+        if not alive:
+            seen = ", ".join(f"{n}/{i}" for n, i in self.discovery.alive()) or "none"
+            gone = f"; unresponsive: {', '.join(sorted(self._failed))}" if self._failed else ""
+            raise PlannerUnavailable(f"no alive planner {self.name!r} in namespace {self.namespace!r} "
+                                     f"(alive: {seen}{gone})")
+        if self._current is not None:
+            self._counts["failovers"] += 1
+        self._current = alive[sum(map(ord, self.run_id)) % len(alive)]  # spread runs, stable per run
+        self._used.append(self._current)
+        return self._current
+
+    def _call(self, instance: str, payload: bytes, seq: int, run_id: str) -> wire.Target:
+        import zenoh
+
+        t0 = time.perf_counter()
+        replies = self.session.get(
+            wire.plan_key(self.namespace, self.name, instance), payload=payload,
+            encoding=wire.SCENE_ENCODING, timeout=self.timeout_s, express=True,
+            consolidation=zenoh.ConsolidationMode.NONE, priority=zenoh.Priority.INTERACTIVE_HIGH)
+        for r in replies:
+            if r.ok is not None:
+                try:
+                    target = wire.decode_target(r.ok.payload.to_bytes())
+                except wire.WireError as e:
+                    raise PlannerError(f"planner {self.name}/{instance} sent a malformed target: {e}") from None
+                if target.seq != seq or target.run_id != run_id:
+                    raise PlannerError(f"planner {self.name}/{instance} answered seq {target.seq} of "
+                                       f"{target.run_id!r}, expected seq {seq} of {run_id!r}")
+                self._rtts_ms.append((time.perf_counter() - t0) * 1e3)
+                return target
+            if str(r.err.encoding) == wire.ERROR_ENCODING:
+                err = wire.decode_error(r.err.payload.to_bytes())
+                if err.code == "overloaded":
+                    raise _Gone(f"{instance} overloaded")
+                raise PlannerError(f"planner {self.name}/{instance} rejected seq {seq}: {err}")
+            raise _Gone(f"{instance}: {r.err.payload.to_string()} after {self.timeout_s:g} s")
+        raise _Gone(f"{instance}: no reply (it stopped serving)")
+
+    def _request(self, payload: bytes, seq: int, run_id: str) -> wire.Target:
+        """One target, failing over across alive instances; PlannerUnavailable when none is left."""
+        while True:
+            instance = self._pick()
+            try:
+                return self._call(instance, payload, seq, run_id)
+            except _Gone:
+                self._failed.add(instance)
+
+    # ---- the Planner interface -----------------------------------------------------
+    def plan(self, scene: wire.Scene) -> wire.Target:
+        self._counts["requests"] += 1
+        payload = wire.encode_scene(scene)
+        if not self.realtime:
+            return self._request(payload, scene.seq, scene.run_id)
+        return self._plan_realtime(scene, payload)
+
+    def _plan_realtime(self, scene: wire.Scene, payload: bytes) -> wire.Target:
+        pending = self._pending
+        if pending is not None and pending.done():
+            self._pending = None
+            self._last = pending.result()  # raises PlannerUnavailable / PlannerError of that request
+            self._counts["late_replies"] += 1
+        if self._pending is None:
+            self._pending = self._pool.submit(self._request, payload, scene.seq, scene.run_id)  # type: ignore[union-attr]
+        if self._last is None:  # the first target of a run: wait for it (bounded by the get timeouts)
+            target = self._pending.result()
+        else:
+            try:
+                target = self._pending.result(timeout=self.deadline_s)
+            except cf.TimeoutError:
+                self._counts["deadline_misses"] += 1
+                return dataclasses.replace(self._last, run_id=scene.run_id, seq=scene.seq)
+        self._pending = None
+        self._last = target
+        if target.seq != scene.seq:  # the answer to an earlier scene, which had missed its tick
+            self._counts["deadline_misses"] += 1
+            self._counts["late_replies"] += 1
+            return dataclasses.replace(target, run_id=scene.run_id, seq=scene.seq)
+        return target
+
+    def info(self) -> dict[str, Any]:
+        """The serving instance's info (episode.json "planner"), picking it if needed."""
+        try:
+            instance = self._pick()
+        except PlannerUnavailable:
+            return {"planner": self.name, "transport": "zenoh", "instance": None}
+        info = query_info(self.session, self.namespace, self.name, instance) or {"planner": self.name}
+        return {**info, "transport": "zenoh"}
+
+    def stats(self) -> dict[str, Any]:
+        rtt = np.asarray(self._rtts_ms) if self._rtts_ms else np.zeros(1)
+        return {
+            "transport": "zenoh", "planner_name": self.name, "namespace": self.namespace,
+            "mode": "realtime" if self.realtime else "lockstep",
+            "deadline_ms": round(self.deadline_s * 1e3, 3) if self.realtime else None,
+            "timeout_s": self.timeout_s, "instances_used": list(dict.fromkeys(self._used)),
+            "spawned_planner": self.spawned is not None, **self._counts,
+            "rtt_ms_p50": round(float(np.percentile(rtt, 50)), 3),
+            "rtt_ms_p99": round(float(np.percentile(rtt, 99)), 3),
+            "rtt_ms_max": round(float(rtt.max()), 3),
+        }
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)  # a pending get ends by its timeout
+        if self.spawned is not None:
+            self.spawned.stop()
+            self.spawned = None
+
+
+class SpawnedPlanner:
+    """A `p2dbm serve` subprocess started by the bridge, stopped (SIGTERM, then SIGKILL) at the end."""
+
+    def __init__(self, planner: str, namespace: str, connect: str, extra: list[str] | tuple[str, ...] = ()):
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+        self.log = tempfile.NamedTemporaryFile("w+", prefix=f"p2dbm-serve-{planner}-", suffix=".log", delete=False)
+        cmd = [sys.executable, "-m", "bridge.cli", "serve", "--planner", planner, "--namespace", namespace,
+               "--connect", connect, *extra]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, env=env)
+
+    def failure(self) -> str | None:
+        """None while running; else a one-line reason from its log."""
+        code = self.proc.poll()
+        if code is None:
+            return None
+        self.log.flush()
+        lines = [ln.strip() for ln in Path(self.log.name).read_text(errors="replace").splitlines() if ln.strip()]
+        return f"exited with code {code}: {lines[-1] if lines else 'no output'} (log: {self.log.name})"
+
+    def stop(self, grace_s: float = 2.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(grace_s)
+        self.log.close()
+        if self.proc.returncode in (0, -15):
+            os.unlink(self.log.name)
+
+
+def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str, connect: str,
+                  spawn: bool = True, discover_s: float | None = None, spawn_timeout_s: float = 60.0,
+                  serve_args: list[str] | tuple[str, ...] = ()) -> SpawnedPlanner | None:
+    """Wait for an alive `name`; if none and `spawn`, start one (returned, for the caller to stop).
+
+    discover_s: how long to look before spawning (default 0.5 s) or refusing (`--no-spawn`,
+    default 5 s). Raises PlannerUnavailable with a one-line reason."""
+    wait = discover_s if discover_s is not None else (0.5 if spawn else 5.0)
+    if discovery.wait_for(name, wait):
+        return None
+    if not spawn:
+        seen = ", ".join(f"{n}/{i}" for n, i in discovery.alive()) or "none"
+        raise PlannerUnavailable(f"no planner {name!r} alive in namespace {namespace!r} after {wait:g} s "
+                                 f"(alive: {seen}); start one with `p2dbm serve --planner {name}` or drop --no-spawn")
+    child = SpawnedPlanner(name, namespace, connect, serve_args)
+    deadline = time.monotonic() + spawn_timeout_s
+    while time.monotonic() < deadline:
+        if discovery.wait_for(name, 0.1):
+            return child
+        reason = child.failure()
+        if reason:
+            raise PlannerUnavailable(f"spawned planner {name!r} {reason}")
+    child.stop()
+    raise PlannerUnavailable(f"spawned planner {name!r} did not come up within {spawn_timeout_s:g} s")
+
+
+# ---- `p2dbm run` without --inproc (called by bridge/commands/run.py) ----------------------------
+def add_run_arguments(p: Any) -> None:
+    from planner_service import transport
+
+    g = p.add_argument_group("planner over Zenoh (without --inproc)")
+    g.add_argument("--realtime", action="store_true",
+                   help="do not wait for a late planner: reuse the last target and count the miss")
+    g.add_argument("--deadline-ms", type=float, default=100.0, metavar="MS",
+                   help="--realtime: how long a tick waits for its target (default 100 = one tick)")
+    g.add_argument("--timeout-s", type=float, default=10.0, metavar="S",
+                   help="a planner that does not answer within this is hung: fail over or end the episode (default 10)")
+    g.add_argument("--no-spawn", action="store_true",
+                   help="refuse to start a planner service when none of that name is alive")
+    g.add_argument("--discover-s", type=float, default=None, metavar="S",
+                   help="how long to look for an alive planner before spawning (0.5) or refusing (5)")
+    g.add_argument("--record", default=None, metavar="FILE.mcap", help="record every scene and target to MCAP")
+    g.add_argument("--no-monitor", action="store_true", help="do not publish scene/target/outcome for `p2dbm watch`")
+    transport.add_arguments(p)
+
+
+class _Link:
+    """One Zenoh session per `p2dbm run`, shared by the planner client and the monitor hook."""
+
+    def __init__(self, args: Any):
+        from planner_service import transport
+
+        self.session, self.endpoints = transport.session_from_args(args)
+        self.namespace = args.namespace
+        self.discovery = Discovery(self.session, self.namespace)
+
+    def close(self) -> None:
+        self.discovery.close()
+        self.session.close()
+
+
+def _remote(args: Any) -> bool:
+    from bridge.episode import SUMO_PLANNER
+
+    return not getattr(args, "inproc", False) and args.planner != SUMO_PLANNER
+
+
+def _link(args: Any) -> _Link:
+    if getattr(args, "_zenoh_link", None) is None:
+        args._zenoh_link = _Link(args)
+    return args._zenoh_link
+
+
+def run_hooks(args: Any) -> list[Any]:
+    """The recorder (--record) and, for a remote planner, the live-monitoring publisher."""
+    hooks: list[Any] = []
+    if args.record:
+        from bridge.recording import McapRecorder
+
+        hooks.append(McapRecorder(args.record))
+    if _remote(args) and not args.no_monitor:
+        from bridge.monitor import MonitorHook
+
+        link = _link(args)
+        hooks.append(MonitorHook(link.session, link.namespace))
+    return hooks
+
+
+@contextlib.contextmanager
+def open_remote_planner(args: Any) -> Iterator[RemotePlanner]:
+    """A RemotePlanner for `p2dbm run` (spawning `p2dbm serve` if none is alive); closes everything after."""
+    from bridge.cli import UserError
+
+    link = _link(args)
+    planner: RemotePlanner | None = None
+    try:
+        try:
+            wire.check_chunk(args.planner, "planner name")
+            serve_args = ["--checkpoint", str(args.checkpoint)] if getattr(args, "checkpoint", None) else []
+            spawned = find_or_spawn(link.session, link.discovery, args.planner, link.namespace,
+                                    link.endpoints.reachable, spawn=not args.no_spawn,
+                                    discover_s=args.discover_s, serve_args=serve_args)
+        except (ValueError, PlannerUnavailable) as e:
+            raise UserError(str(e)) from None
+        planner = RemotePlanner(link.session, link.discovery, args.planner, link.namespace,
+                                timeout_s=args.timeout_s, realtime=args.realtime,
+                                deadline_s=args.deadline_ms / 1e3, spawned=spawned)
+        yield planner
+    finally:
+        if planner is not None:
+            planner.close()
+        link.close()
+        args._zenoh_link = None

@@ -1,0 +1,125 @@
+"""The planner service, for real: a `p2dbm serve` subprocess and a Zenoh session on loopback."""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from planner_service import transport, wire
+from tests.support import Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def hub():
+    port = transport.free_port()
+    session = open_hub(port)
+    yield session, port, f"t{port}"
+    session.close()
+
+
+def _discover(session, ns, name="echo", timeout_s=15.0):
+    from bridge.client import Discovery
+
+    d = Discovery(session, ns)
+    found = d.wait_for(name, timeout_s)
+    d.close()
+    assert found, f"no {name} came up in {timeout_s} s"
+    return found
+
+
+def _get(session, key, payload, encoding=wire.SCENE_ENCODING, timeout=2.0):
+    import zenoh
+
+    return list(session.get(key, payload=payload, encoding=encoding, timeout=timeout,
+                            consolidation=zenoh.ConsolidationMode.NONE))
+
+
+def test_handle_without_network():
+    register_test_planners()
+    from planner_service.service import PlannerService
+
+    svc = PlannerService("echo", name="e1")
+    scene = wire.synthetic_scene("run-a", seq=4)
+    ok, body = svc.handle(wire.encode_scene(scene))
+    assert ok and wire.decode_target(body).x_m == pytest.approx(1.04)
+    ok, body = svc.handle(wire.encode_scene(scene), encoding="application/json")
+    assert not ok and wire.decode_error(body).code == "bad_encoding"
+    crash = PlannerService("echo")
+    crash.kwargs = {"crash_at": 2}
+    ok, body = crash.handle(wire.encode_scene(wire.synthetic_scene("r", seq=2)))
+    assert not ok and wire.decode_error(body).code == "planner_error"
+    ok, _ = crash.handle(wire.encode_scene(wire.synthetic_scene("r", seq=3)))
+    assert ok  # and it keeps serving the same run
+
+
+def test_one_planner_per_run_reset_with_the_seed():
+    register_test_planners()
+    from planner_service.service import PlannerService
+
+    svc = PlannerService("echo")
+    for run in ("a", "b", "a"):
+        assert svc.handle(wire.encode_scene(wire.synthetic_scene(run, seq=1)))[0]
+    assert sorted(svc._runs) == ["a", "b"]
+    assert isinstance(svc._runs["a"].planner, Echo)
+
+
+def test_fuzz_every_malformed_request_gets_an_error_reply_then_a_valid_scene_works(hub):
+    session, port, ns = hub
+    with serve(port, ns, name="fz") as proc:
+        (inst,) = _discover(session, ns, "fz")
+        key = wire.plan_key(ns, "fz", inst)
+        codes = {}
+        n = 0
+        for kind, payload in malformed_requests(1000, seed=7):
+            replies = _get(session, key, payload)
+            assert len(replies) == 1 and replies[0].err is not None, kind
+            assert str(replies[0].err.encoding) == wire.ERROR_ENCODING, kind
+            err = wire.decode_error(replies[0].err.payload.to_bytes())
+            assert err.code in wire.ERROR_CODES, (kind, err)
+            codes[err.code] = codes.get(err.code, 0) + 1
+            n += 1
+        for enc in ("application/json", "zenoh/bytes", "application/msgpack;scene/2"):
+            (r,) = _get(session, key, wire.encode_scene(wire.synthetic_scene()), encoding=enc)
+            assert wire.decode_error(r.err.payload.to_bytes()).code == "bad_encoding"
+            n += 1
+        assert n >= 1000 and len(codes) >= 8
+        scene = wire.synthetic_scene("after-fuzz", seq=3)
+        (r,) = _get(session, key, wire.encode_scene(scene))
+        assert r.ok is not None and str(r.ok.encoding) == wire.TARGET_ENCODING
+        got, want = wire.decode_target(r.ok.payload.to_bytes()), echo_target(scene)
+        assert (got.run_id, got.seq, got.x_m, got.speed_mps) == (want.run_id, want.seq, want.x_m, want.speed_mps)
+        np.testing.assert_array_equal(got.mode_values, want.mode_values)
+        assert proc.poll() is None
+
+
+def test_info_and_clean_sigterm_within_one_second(hub):
+    from bridge.client import Discovery, query_info
+
+    session, port, ns = hub
+    with serve(port, ns, name="ap1", extra=("--instance", "i0")) as proc:
+        d = Discovery(session, ns)
+        assert d.wait_for("ap1", 15.0) == ["i0"]
+        info = query_info(session, ns, "ap1", "i0")
+        assert info["planner"] == "echo" and info["name"] == "ap1" and info["instance"] == "i0"
+        assert info["schemas"] == {"request": "scene/1", "reply": "target/1", "error": "error/1"}
+        json.dumps(info)
+        took = stop(proc, signal.SIGTERM)
+        assert proc.returncode == 0 and took < 1.0, (proc.returncode, took)
+        t0 = time.monotonic()
+        while d.instances("ap1") and time.monotonic() - t0 < 2.0:
+            time.sleep(0.01)
+        assert d.instances("ap1") == []  # the token was withdrawn
+        d.close()
+
+
+def test_serve_rejects_an_unknown_planner_in_one_line(hub):
+    session, port, ns = hub
+    with serve(port, ns, planner="nope") as proc:
+        out = proc.stdout.read().decode()
+        assert proc.wait(10) == 2
+    assert "unknown planner 'nope'" in out and "Traceback" not in out
