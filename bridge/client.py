@@ -279,9 +279,10 @@ class SpawnedPlanner:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(grace_s)
-        self.log.close()
-        if self.proc.returncode in (0, -15):
-            os.unlink(self.log.name)
+        if not self.log.closed:
+            self.log.close()
+            if self.proc.returncode in (0, -15):
+                os.unlink(self.log.name)
 
 
 def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str, connect: str,

@@ -1,0 +1,50 @@
+"""`p2dbm planners`: the planner instances alive on the Zenoh network, with their info."""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from planner_service import transport
+
+    parser.add_argument("--wait-s", type=float, default=1.0, help="how long to listen for planners (default 1)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object per instance")
+    parser.add_argument("--local", action="store_true", help="list the planners this installation can host, and exit")
+    transport.add_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    import time
+
+    from bridge.client import Discovery, query_info
+    from planner_service import transport
+
+    if args.local:
+        from planner_service import planners
+
+        print("\n".join(planners.names()))
+        return 0
+    session, _ = transport.session_from_args(args)
+    try:
+        discovery = Discovery(session, args.namespace)
+        time.sleep(max(0.0, args.wait_s))  # history arrives as soon as the links are up
+        alive = discovery.alive()
+        rows = [(name, inst, query_info(session, args.namespace, name, inst)) for name, inst in alive]
+        discovery.close()
+    finally:
+        session.close()
+    if args.json:
+        for name, inst, info in rows:
+            print(json.dumps({"name": name, "instance": inst, "info": info}))
+        return 0
+    if not rows:
+        print(f"no planners alive in namespace {args.namespace!r}")
+        return 0
+    print(f"{'NAME':<16} {'INSTANCE':<10} {'PLANNER':<14} {'MODEL':<14} {'CHECKPOINT':<14} HOST/PID")
+    for name, inst, info in rows:
+        info = info or {}
+        sha = (info.get("checkpoint_sha256") or "-")[:12]
+        print(f"{name:<16} {inst:<10} {str(info.get('planner', '?')):<14} {str(info.get('model', '?')):<14} "
+              f"{sha:<14} {info.get('host', '?')}/{info.get('pid', '?')}")
+    return 0
