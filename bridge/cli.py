@@ -19,6 +19,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "watch": ("bridge.commands.watch", "print a live one-line status per running episode"),
     "replay": ("bridge.commands.replay", "re-run a planner on the scenes of an MCAP recording and diff its targets"),
     "bench": ("bridge.commands.bench", "benchmarks (transport: encode, decode, round trip over loopback)"),
+    "dataset": ("planner_service.commands.dataset", "featurize a collection into the memory-mapped sample store"),
+    "train": ("planner_service.commands.train", "train a forecasting checkpoint (cpu or paper preset)"),
+    "forecast-eval": ("planner_service.commands.forecast_eval", "minADE/minFDE of a checkpoint vs constant velocity"),
 }
 
 

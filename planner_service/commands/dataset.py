@@ -1,0 +1,26 @@
+"""`p2dbm dataset`: featurize a collection into the memory-mapped sample store (optional:
+`p2dbm train` builds it on first use)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=Path, required=True, help="collection dir (output of p2dbm collect)")
+    p.add_argument("--out", type=Path, help="store dir (default DATA/samples-<hash of the feature config>)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from bridge.cli import UserError
+
+    from planner_service.data.episodes import DataError
+    from planner_service.data.store import Store, ensure_store
+    from planner_service.model.config import FeatureConfig
+
+    try:
+        sdir = ensure_store(args.data, FeatureConfig(), args.out)
+    except DataError as e:
+        raise UserError(str(e)) from None
+    print(f"{sdir}: train {len(Store(sdir, 'train'))}, val {len(Store(sdir, 'val'))} samples")
+    return 0
