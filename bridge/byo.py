@@ -1,7 +1,7 @@
 """Bring your own network: any SUMO .net.xml with a drivable route becomes a Scenario.
 
-Traffic: Poisson flows on every passenger lane of the ego's start edge along the ego's own
-route (`rate_vps` each), the simple flow spec of `p2dbm run --net ... --flow-rate`.
+Traffic: Poisson flows along the ego's own route on the passenger lanes of its start edge
+beside the ego's lane (`rate_vps` each), the simple flow spec of `p2dbm run --net ... --flow-rate`.
 """
 from __future__ import annotations
 
@@ -37,8 +37,11 @@ def byo_scenario(net_file: Path, from_edge: str | None, to_edge: str | None, rat
     last = path[-1].getLanes()[0].getShape()
     goal = tuple(float(v) for v in np.asarray(last[-1]) - 0.1 * (np.asarray(last[-1]) - np.asarray(last[0])))
     lanes = [ln.getIndex() for ln in path[0].getLanes() if ln.allows("passenger")]
-    flows = tuple(sumo_scenarios.Flow(route=route, depart_lane=i, rate_vps=rate_vps) for i in lanes)
     ego_lane = lanes[0]
+    # traffic on the other lanes of the start edge (a standing ego cannot be inserted into a
+    # lane with a continuous stream); on a one-lane start edge it shares the lane.
+    flow_lanes = [i for i in lanes if i != ego_lane] or lanes
+    flows = tuple(sumo_scenarios.Flow(route=route, depart_lane=i, rate_vps=rate_vps) for i in flow_lanes)
     return sumo_scenarios.Scenario(
         name=f"byo:{net_file.stem}", description=f"{net_file.name} from {from_edge} to {to_edge}",
         folder=net_file.parent, net_file=net_file, ego_route=route, ego_depart_lane=ego_lane,
