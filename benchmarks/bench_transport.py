@@ -1,0 +1,142 @@
+"""Transport benchmark: what Zenoh costs the bridge per tick, for a realistic scene.
+
+    p2dbm bench transport [--n 2000]        (or: python benchmarks/bench_transport.py)
+
+Scene: 50 vehicles, 1000 road points (wire.synthetic_scene). Prints p50/p99 of
+  encode / decode             the scene codec alone (wire.encode_scene / decode_scene)
+  round trip, echo planner    RemotePlanner.plan end to end (encode, query, service decode and
+                              validation, a planner that answers at once, reply, decode) to a
+                              `p2dbm serve` in another process over tcp loopback
+  autopilot in-process        planners.make("autopilot").plan(scene)
+  autopilot over Zenoh        the same planner behind the service, and the ratio remote/in-process
+Target: round trip p99 <= 1 ms. Numbers depend on the machine's load; rerun to compare.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner_service import wire  # noqa: E402
+
+
+def _echo_factory():
+    from planner_service.planners.base import Planner
+
+    class BenchEcho(Planner):
+        name = "bench_echo"
+
+        def plan(self, scene):
+            return wire.Target(scene.run_id, scene.seq, 1.0, 0.0, 0.0, scene.ego_speed_mps)
+
+    return BenchEcho()
+
+
+def _pcts(xs: list[float]) -> dict[str, float]:
+    import numpy as np
+
+    a = np.asarray(xs) * 1e3  # ms
+    return {"p50_ms": round(float(np.percentile(a, 50)), 4), "p99_ms": round(float(np.percentile(a, 99)), 4)}
+
+
+def _time(fn, n: int, warmup: int) -> list[float]:
+    out = []
+    for i in range(n + warmup):
+        t0 = time.perf_counter()
+        fn(i)
+        if i >= warmup:
+            out.append(time.perf_counter() - t0)
+    return out
+
+
+def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene) -> list[float]:
+    from bridge.client import Discovery, RemotePlanner
+    from planner_service import transport
+
+    port = transport.free_port()
+    ns = f"bench{port}"
+    session, _ = transport.open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    cmd = [sys.executable, str(Path(__file__)), "--serve", "serve", "--planner", planner, "--namespace", ns,
+           "--connect", f"tcp/127.0.0.1:{port}", "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    discovery = Discovery(session, ns)
+    try:
+        if not discovery.wait_for(planner, 30.0):
+            raise RuntimeError(f"bench service did not come up: {proc.stderr.read().decode()[-500:] if proc.poll() is not None else ''}")
+        remote = RemotePlanner(session, discovery, planner, ns, timeout_s=5.0)
+        remote.reset(scene.run_id, 0)
+
+        def call(i: int) -> None:
+            scene.seq = i + 1  # a new tick each time: no reply cache
+            remote.plan(scene)
+
+        return _time(call, n, warmup)
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        discovery.close()
+        session.close()
+
+
+def run(n: int = 2000, warmup: int = 200) -> dict:
+    from planner_service import planners
+
+    scene = wire.synthetic_scene("bench", seq=1, vehicles=50, road=1000)
+    payload = wire.encode_scene(scene)
+    target = wire.encode_target(wire.Target("bench", 1, 1.0, 0.0, 0.0, 5.0, mode_values=wire.np.zeros(6, wire.np.float32),
+                                            plan=wire.np.zeros((8, 4), wire.np.float32)))
+    autopilot = planners.make("autopilot")
+    autopilot.reset("bench", 0)
+    res = {
+        "scene_bytes": len(payload), "n": n,
+        "encode_scene": _pcts(_time(lambda i: wire.encode_scene(scene), n, warmup)),
+        "decode_scene": _pcts(_time(lambda i: wire.decode_scene(payload), n, warmup)),
+        "decode_target": _pcts(_time(lambda i: wire.decode_target(target), n, warmup)),
+        "round_trip_echo": _pcts(_remote_times("bench_echo", n, warmup, scene)),
+        "autopilot_inproc": _pcts(_time(lambda i: autopilot.plan(scene), n, warmup)),
+        "autopilot_zenoh": _pcts(_remote_times("autopilot", n, warmup, scene)),
+    }
+    res["ratio_zenoh_vs_inproc_p50"] = round(res["autopilot_zenoh"]["p50_ms"] / res["autopilot_inproc"]["p50_ms"], 3)
+    res["ratio_zenoh_vs_inproc_p99"] = round(res["autopilot_zenoh"]["p99_ms"] / res["autopilot_inproc"]["p99_ms"], 3)
+    res["target_round_trip_p99_le_1ms"] = res["round_trip_echo"]["p99_ms"] <= 1.0
+    return res
+
+
+def report(res: dict) -> str:
+    lines = [f"scene: 50 vehicles, 1000 road points, {res['scene_bytes']} bytes; {res['n']} calls each (ms)"]
+    for k in ("encode_scene", "decode_scene", "decode_target", "round_trip_echo", "autopilot_inproc", "autopilot_zenoh"):
+        lines.append(f"  {k:<18} p50 {res[k]['p50_ms']:8.3f}   p99 {res[k]['p99_ms']:8.3f}")
+    lines.append(f"  autopilot over Zenoh / in-process: p50 x{res['ratio_zenoh_vs_inproc_p50']}, "
+                 f"p99 x{res['ratio_zenoh_vs_inproc_p99']}")
+    lines.append(f"  round trip p99 <= 1 ms: {'yes' if res['target_round_trip_p99_le_1ms'] else 'NO'}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_transport", description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=2000)
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    res = run(args.n, args.warmup)
+    print(json.dumps(res) if args.json else report(res))
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--serve":  # the service side of the round trip
+        from planner_service import planners
+
+        planners.register("bench_echo")(_echo_factory)
+        from bridge.cli import main as cli_main
+
+        sys.exit(cli_main(sys.argv[2:]))
+    os.environ.setdefault("PYTHONPATH", str(ROOT))
+    sys.exit(main())

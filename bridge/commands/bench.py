@@ -1,0 +1,26 @@
+"""`p2dbm bench transport`: the benchmarks of benchmarks/ (a source checkout), printed, not asserted."""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+from pathlib import Path
+
+BENCHES = {"transport": "bench_transport.py"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bench", choices=sorted(BENCHES), help="which benchmark")
+    parser.add_argument("--n", type=int, default=2000, help="timed calls per measurement (default 2000)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def main(args: argparse.Namespace) -> int:
+    from bridge.cli import UserError
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / BENCHES[args.bench]
+    if not path.is_file():
+        raise UserError(f"{path} not found: benchmarks run from a source checkout")
+    spec = importlib.util.spec_from_file_location(f"benchmarks_{args.bench}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module.main(["--n", str(args.n), *(["--json"] if args.json else [])])
