@@ -47,3 +47,34 @@ def test_no_spawn_refuses_in_one_line(tmp_path):
     out = _p2dbm("run", "--scenario", "onramp_short", "--planner", "autopilot", "--no-spawn", "--discover-s", "0.2",
                  "--listen", f"tcp/127.0.0.1:{port}", "--namespace", f"t{port}", "--out", str(tmp_path / "x"))
     assert out.returncode == 2 and "no planner 'autopilot' alive" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_planner_killed_mid_episode_ends_planner_unavailable_exit_3(tmp_path):
+    import time
+
+    from tests.support import serve
+
+    port = transport.free_port()
+    ns = f"t{port}"
+    cmd = [sys.executable, "-m", "bridge.cli", "run", "--scenario", "onramp_short", "--planner", "echo",
+           "--no-spawn", "--discover-s", "20", "--listen", f"tcp/127.0.0.1:{port}", "--namespace", ns,
+           "--out", str(tmp_path / "x")]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                           env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        time.sleep(1.0)  # the bridge listens on `port` before the planner (a client) connects
+        with serve(port, ns, env={"ECHO_DELAY_S": "0.05"}) as planner:
+            time.sleep(2.0)  # connected, discovered, some ticks planned (20 per second at most)
+            assert run.poll() is None
+            planner.kill()
+            t_kill = time.monotonic()
+            out, err = run.communicate(timeout=30)
+            took = time.monotonic() - t_kill
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 3, err
+    result = json.loads((tmp_path / "x" / "episode.json").read_text())
+    assert result["outcome"] == "planner_unavailable" and "no alive planner 'echo'" in result["detail"]
+    assert took < 2.0 + 0.5  # the episode ended within 2 s of the kill (plus writing episode.json)
+    assert "Traceback" not in err
