@@ -1,0 +1,123 @@
+"""Training: overfitting a tiny batch, every variant, checkpoints, the CLI, the IL planner."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from planner_service.model import checkpoint
+from planner_service.model.config import FeatureConfig, TrainConfig, preset
+from planner_service.model.features import featurize, to_tensors
+from planner_service.model.loss import loss, metric_sums
+from planner_service.model.network import P2DBM, decay_groups
+from planner_service.data.episodes import episode_samples
+from tests.synthetic import make_episode, write_collection
+from tests.test_model import tiny
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread: small ops are faster and the suite does not fight other jobs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _batch(seeds=(1, 2), n_scenes=10) -> dict:
+    samples = [s for seed in seeds for s in list(episode_samples(make_episode(seed, n_scenes), FeatureConfig()))[:2]]
+    return to_tensors({k: torch.as_tensor(__import__("numpy").stack([s[k] for s in samples])) for k in samples[0]})
+
+
+def _steps(model: P2DBM, b: dict, n: int, lr: float) -> list[float]:
+    opt = torch.optim.AdamW(decay_groups(model, 0.1), lr=lr, betas=(0.9, 0.95))
+    out = []
+    for _ in range(n):
+        pred = model(b, future=(b["fut"], b["fut_mask"]) if model.cfg.variant == "cvae" else None)
+        total, _ = loss(pred, b["fut"], b["fut_mask"], b["veh_mask"])
+        opt.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        out.append(float(total.detach()))
+    return out
+
+
+def _min_ade(model: P2DBM, b: dict) -> float:
+    model.eval()
+    with torch.no_grad():
+        p = model(b)
+    model.train()
+    s, n = metric_sums(p.mean, p.logits, b["fut"], b["fut_mask"], b["veh_mask"])["minADE"]
+    return s / n
+
+
+def test_tiny_batch_overfits():
+    """minADE on one sample falls at least tenfold (the Gaussian NLL itself goes negative, so
+    a ratio of losses means nothing). Plain Adam, no clipping: this tests capacity and
+    gradients, not the schedule."""
+    torch.manual_seed(0)
+    model, b = tiny().train(), {k: v[:1] for k, v in _batch((1,)).items()}
+    before = _min_ade(model, b)
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    for _ in range(400):
+        total, _ = loss(model(b), b["fut"], b["fut_mask"], b["veh_mask"])
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+    after = _min_ade(model, b)
+    assert after * 10 <= before, (before, after)
+
+
+@pytest.mark.parametrize("variant", ["multimodal", "unimodal", "cvae"])
+def test_every_variant_trains_without_nan(variant):
+    model, b = tiny(variant).train(), _batch()
+    losses = _steps(model, b, 3, 1e-3)
+    assert all(map(lambda v: v == v and abs(v) < 1e6, losses))
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    model, b = tiny("cvae"), _batch()
+    path = tmp_path / "m.pt"
+    checkpoint.save(path, model, {"note": "x"})
+    loaded, meta = checkpoint.load(path)
+    assert meta["note"] == "x" and meta["model"]["variant"] == "cvae"
+    z = torch.randn(b["veh"].shape[0], b["veh"].shape[1], 2, model.cfg.latent)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(b, z=z).mean, model(b, z=z).mean)
+    with pytest.raises(checkpoint.CheckpointError, match="not found"):
+        checkpoint.load(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        checkpoint.load(tmp_path / "bad.pt")
+
+
+def test_cli_train_eval_and_il_planner(tmp_path):
+    data = write_collection(tmp_path / "c", range(0, 4), range(50, 52), n_scenes=12)
+    out = tmp_path / "ck.pt"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", *a], capture_output=True, text=True, timeout=120, env=env)  # noqa: E731
+    r = run("train", "--preset", "cpu", "--data", str(data), "--out", str(out), "--epochs", "1",
+            "--max-samples", "20", "--batch-size", "8", "--threads", "1", "--no-progress", "--val-batches", "1")
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and out.with_suffix(".csv").is_file() and out.with_suffix(".png").is_file()
+    r = run("forecast-eval", "--checkpoint", str(out), "--data", str(data), "--threads", "1")
+    assert r.returncode == 0, r.stderr
+    assert "constant velocity" in r.stdout and "minFDE@8" in r.stdout
+    r = run("forecast-eval", "--checkpoint", str(tmp_path / "nope.pt"), "--data", str(data))
+    assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
+
+    from planner_service import planners
+
+    p = planners.make("il", checkpoint=out)
+    scene = make_episode(60, 3)[1]
+    t = p.plan(scene)
+    assert t.seq == scene.seq and len(t.mode_values) == 8 and t.plan.shape == (8, 4)
+    assert abs(t.x_m) < 30 and abs(t.y_m) < 30 and t.speed_mps >= 0
+    with pytest.raises(ValueError, match="not found"):
+        planners.make("il_unimodal", checkpoint=tmp_path / "nope.pt")
