@@ -190,9 +190,10 @@ def _loop(cfg, scen, planner, hooks, world: SumoWorld, roadmap: RoadMap, route, 
         "outcome": outcome, "detail": detail, "sim_time_s": round(t, 3), "ticks": seq,
         "distance_m": round(distance, 3), "mean_speed_mps": round(distance / t, 4) if t > 0 else 0.0,
         "min_goal_distance_m": round(min_goal, 3) if math.isfinite(min_goal) else None,
-        "planner_stats": stats, "config": config,
+        "config": config,
+        # wall-clock and transport figures: everything outside "wall" is deterministic per seed
         "wall": {"latency_ms_p50": round(_percentile(latencies, 50), 4),
-                 "latency_ms_p99": round(_percentile(latencies, 99), 4)},
+                 "latency_ms_p99": round(_percentile(latencies, 99), 4), "planner_stats": stats},
     }
     return result
 

@@ -33,7 +33,7 @@ def test_zenoh_episode_equals_inproc_and_replay_is_exact(tmp_path):
     b = json.loads((tmp_path / "zenoh" / "episode.json").read_text())
     for k in ("outcome", "detail", "ticks", "sim_time_s", "distance_m", "mean_speed_mps"):
         assert a[k] == b[k], k
-    stats = b["planner_stats"]
+    stats = b["wall"]["planner_stats"]
     assert stats["transport"] == "zenoh" and stats["spawned_planner"] and stats["requests"] == b["ticks"]
     assert b["config"]["planner"]["instance"] == stats["instances_used"][0]
     rep = _p2dbm("replay", str(tmp_path / "run.mcap"), "--planner", "autopilot", "--json")
