@@ -1,0 +1,87 @@
+"""Closed-loop world model of the P2DBM planner (paper IV; reference 4.3-4.4), in torch.
+
+All rollouts advance together; state tensors are in the featurizer's frame and units (the
+ego frame of the planned scene, distances and speeds / scale_m) unless a name says _m.
+  veh [B, A, 7]: x, y, yaw, speed, length, width, speed_limit
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward weights for merges (paper IV / reference 4.1: beta_coll 20, beta_lane 0.1,
+    beta_speed 1, beta_light 0) and the discount (reference: 0.95, undocumented in the paper)."""
+
+    collision: float = 20.0
+    lane: float = 0.1
+    speed: float = 1.0
+    discount: float = 0.95
+    lane_norm_m: float = 2.0  # reference: a fixed 2 m (0.5 x a 4 m lane)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.discount <= 1:
+            raise ValueError("discount must be in (0, 1]")
+
+
+def advance(veh: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Apply each vehicle's first predicted step. delta [B, A, 4] = (dx, dy, dyaw, dspeed) in
+    the vehicle's own current frame -> the new veh [B, A, 7] (attributes kept)."""
+    x, y, yaw, v = veh[..., 0], veh[..., 1], veh[..., 2], veh[..., 3]
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    nx = x + c * delta[..., 0] - s * delta[..., 1]
+    ny = y + s * delta[..., 0] + c * delta[..., 1]
+    nyaw = torch.remainder(yaw + delta[..., 2] + math.pi, 2 * math.pi) - math.pi
+    out = veh.clone()
+    out[..., 0], out[..., 1], out[..., 2], out[..., 3] = nx, ny, nyaw, v + delta[..., 3]
+    return out
+
+
+def boxes_overlap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Two-sided separating-axis test; a, b [..., 5] = (cx, cy, yaw, length, width), broadcast.
+    (The reference's test was one-sided and reported false collisions: reference 8.)"""
+    t = b[..., :2] - a[..., :2]
+    ua = torch.stack([torch.cos(a[..., 2]), torch.sin(a[..., 2])], -1)
+    ub = torch.stack([torch.cos(b[..., 2]), torch.sin(b[..., 2])], -1)
+    va = torch.stack([-ua[..., 1], ua[..., 0]], -1)
+    vb = torch.stack([-ub[..., 1], ub[..., 0]], -1)
+    out = torch.ones(torch.broadcast_shapes(a.shape[:-1], b.shape[:-1]), dtype=torch.bool, device=a.device)
+    for axis in (ua, va, ub, vb):
+        dist = (t * axis).sum(-1).abs()
+        ra = a[..., 3] / 2 * (ua * axis).sum(-1).abs() + a[..., 4] / 2 * (va * axis).sum(-1).abs()
+        rb = b[..., 3] / 2 * (ub * axis).sum(-1).abs() + b[..., 4] / 2 * (vb * axis).sum(-1).abs()
+        out = out & (dist <= ra + rb)
+    return out
+
+
+def lane_deviation_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.Tensor:
+    """Signed distance [B] from the ego to the line through its 2 nearest route points
+    (reference 4.4). ego_xy_m [B, 2]; route_xy_m [Q, 2] (fixed over the replan). 0 if Q < 2."""
+    if route_xy_m.shape[0] < 2:
+        return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
+    d = torch.cdist(ego_xy_m, route_xy_m)  # [B, Q]
+    i2 = d.topk(2, dim=-1, largest=False).indices.sort(-1).values
+    p, q = route_xy_m[i2[:, 0]], route_xy_m[i2[:, 1]]
+    u = q - p
+    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    w = ego_xy_m - p
+    return u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+
+
+def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
+                cfg: RewardConfig) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """Reward of a new state. -> (reward [B] without the collision term, collided [B], terms)."""
+    m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
+    boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
+    hit = boxes_overlap(boxes[:, :1], boxes[:, 1:]) & vmask[:, 1:]
+    collided = hit.any(-1)
+    v = m[:, 0, 3]
+    v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
+    r_speed = 1.0 - (v - v_lim).abs() / v_lim
+    r_lane = 1.0 - lane_deviation_m(m[:, 0, :2], route_xy_m).abs() / cfg.lane_norm_m
+    reward = cfg.speed * r_speed + cfg.lane * r_lane
+    return reward, collided, {"speed": r_speed, "lane": r_lane}

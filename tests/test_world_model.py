@@ -1,0 +1,42 @@
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from planner_service.geometry import boxes_overlap as np_overlap  # noqa: E402
+from planner_service.world_model import RewardConfig, advance, boxes_overlap, lane_deviation_m, step_reward  # noqa: E402
+
+
+def test_torch_and_numpy_box_tests_agree():
+    rng = np.random.default_rng(0)
+    a = np.concatenate([rng.uniform(-6, 6, (500, 2)), rng.uniform(-3, 3, (500, 1)), rng.uniform(1, 5, (500, 2))], 1)
+    b = np.concatenate([rng.uniform(-6, 6, (500, 2)), rng.uniform(-3, 3, (500, 1)), rng.uniform(1, 5, (500, 2))], 1)
+    t = boxes_overlap(torch.tensor(a), torch.tensor(b)).numpy()
+    assert (t == np_overlap(a, b)).all() and 0 < t.mean() < 1
+
+
+def test_advance_moves_in_the_vehicle_frame():
+    veh = torch.zeros(1, 2, 7)
+    veh[0, 1, :3] = torch.tensor([1.0, 0.0, math.pi / 2])  # facing +y
+    delta = torch.tensor([[[0.1, 0.0, 0.0, 0.02], [0.1, 0.0, 0.1, 0.0]]])
+    out = advance(veh, delta)
+    assert torch.allclose(out[0, 0, :4], torch.tensor([0.1, 0.0, 0.0, 0.02]))
+    assert torch.allclose(out[0, 1, :3], torch.tensor([1.0, 0.1, math.pi / 2 + 0.1]), atol=1e-6)
+
+
+def test_lane_deviation_and_rewards():
+    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
+    ego = torch.tensor([[5.0, 1.0], [5.0, -0.5]])
+    assert torch.allclose(lane_deviation_m(ego, route), torch.tensor([1.0, -0.5]), atol=1e-5)
+    scale = 50.0
+    veh = torch.zeros(2, 2, 7)
+    veh[:, :, 4], veh[:, :, 5], veh[:, :, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
+    veh[:, 0, 3] = 20.0 / scale  # at the limit
+    veh[0, 1, 0] = 3.0 / scale  # overlapping the ego
+    veh[1, 1, 0] = 30.0 / scale  # far ahead
+    r, coll, terms = step_reward(veh, torch.ones(2, 2, dtype=torch.bool), route, scale, RewardConfig())
+    assert coll.tolist() == [True, False]
+    assert torch.allclose(terms["speed"], torch.ones(2))
+    assert torch.allclose(r, torch.full((2,), 1.0 + 0.1 * 1.0))
