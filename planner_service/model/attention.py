@@ -68,13 +68,12 @@ class RelPoseCrossAttention(nn.Module):
         flat = idx.reshape(B, A * M, 1).expand(-1, -1, D)
         kg = kv[0].gather(1, flat).view(B, A, M, H, dh).permute(0, 1, 3, 4, 2)  # [B, A, H, Dh, M]
         vg = kv[1].gather(1, flat).view(B, A, M, H, dh).transpose(2, 3)  # [B, A, H, M, Dh]
-        hpt = hp.unsqueeze(2)  # [B, A, 1, M, h]
-        qf = torch.einsum("bahkd,hdr->bahkr", q, fk)  # [B, A, H, K, h]
-        s = (q @ kg + qf @ hpt.transpose(-1, -2)) / math.sqrt(dh)  # [B, A, H, K, M]
-        s = s.masked_fill(~mask[:, :, None, None, :], float("-inf"))
+        qf = torch.einsum("bahkd,hdr->bahkr", q, fk).reshape(B, A, H * K, -1)  # [B, A, H*K, h]
+        s = (q @ kg).view(B, A, H * K, M) + qf @ hp.transpose(-1, -2)  # [B, A, H*K, M]
+        s = (s / math.sqrt(dh)).masked_fill(~mask[:, :, None, :], float("-inf"))
         a = self.drop(s.softmax(-1))
-        ah = a @ hpt  # [B, A, H, K, h]
-        o = a @ vg + torch.einsum("bahkr,hdr->bahkd", ah, fv)  # [B, A, H, K, Dh]
+        ah = (a @ hp).view(B, A, H, K, -1)  # [B, A, H, K, h]: one h-wide sum per pair and head
+        o = a.view(B, A, H, K, M) @ vg + torch.einsum("bahkr,hdr->bahkd", ah, fv)  # [B, A, H, K, Dh]
         o = o.transpose(2, 3).reshape(B, A, K, D) + vb
         return x + self.drop(self.wo(o))
 

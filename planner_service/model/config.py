@@ -111,7 +111,7 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "paper": Preset(ModelConfig(dim=128, heads=8, enc_layers=4, dec_layers=4),
                     TrainConfig(batch_size=96, epochs=100)),
-    "cpu": Preset(ModelConfig(dim=64, heads=4, enc_layers=2, dec_layers=2, posterior_layers=2),
+    "cpu": Preset(ModelConfig(dim=64, heads=4, enc_layers=2, dec_layers=2, posterior_layers=2, dropout=0.0),
                   TrainConfig(batch_size=64, epochs=12, lr=1e-3)),
 }
 
