@@ -13,8 +13,9 @@ import sumo_scenarios
 from bridge.traffic import sumo_args, write_routes
 
 NAMES = sumo_scenarios.names()
-# Vehicles within 50 m of the merge point, mean over the last 10 s of warm-up (seed 0), at least.
-MIN_NEAR_MERGE = 3.0
+# Vehicles within 50 m of the merge point, mean over the last 10 s of warm-up (seed 0), at least
+# (measured after the congestion zones: 4.1-10.9 per scenario; 3.0 before them).
+MIN_NEAR_MERGE = 4.0
 
 
 def test_ten_scenarios_load_and_goals_are_past_the_merge():

@@ -6,28 +6,28 @@
     <location netOffset="0.00,0.00" convBoundary="-500.00,-70.00,300.00,0.00" origBoundary="-500.00,-70.00,300.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="27.78" length="8.96" width="3.50" shape="-304.00,-5.25 -301.52,-5.80 -300.00,-7.00 -298.48,-8.20 -296.00,-8.75"/>
-        <lane id=":A_0_1" index="1" speed="27.78" length="8.96" width="3.50" shape="-304.00,-1.75 -301.52,-2.30 -300.00,-3.50 -298.48,-4.70 -296.00,-5.25"/>
+        <lane id=":A_0_0" index="0" speed="19.45" length="8.96" width="3.50" shape="-304.00,-5.25 -301.52,-5.80 -300.00,-7.00 -298.48,-8.20 -296.00,-8.75"/>
+        <lane id=":A_0_1" index="1" speed="19.45" length="8.96" width="3.50" shape="-304.00,-1.75 -301.52,-2.30 -300.00,-3.50 -298.48,-4.70 -296.00,-5.25"/>
     </edge>
     <edge id=":B_0" function="internal">
-        <lane id=":B_0_0" index="0" speed="25.00" length="5.85" width="3.50" shape="-1.31,-8.75 1.12,-14.07"/>
+        <lane id=":B_0_0" index="0" speed="16.66" length="5.85" width="3.50" shape="-1.31,-8.75 1.12,-14.07"/>
     </edge>
     <edge id=":B_1" function="internal">
-        <lane id=":B_1_0" index="0" speed="27.78" length="3.09" width="3.50" shape="-1.31,-5.25 1.67,-5.25"/>
-        <lane id=":B_1_1" index="1" speed="27.78" length="3.09" width="3.50" shape="-1.31,-1.75 1.89,-1.75"/>
+        <lane id=":B_1_0" index="0" speed="11.11" length="3.09" width="3.50" shape="-1.31,-5.25 1.67,-5.25"/>
+        <lane id=":B_1_1" index="1" speed="11.11" length="3.09" width="3.50" shape="-1.31,-1.75 1.89,-1.75"/>
     </edge>
 
     <edge id="exit" from="B" to="X" priority="1" shape="0.00,-12.25 60.00,-16.00 120.00,-35.00 180.00,-70.00">
         <lane id="exit_0" index="0" speed="22.22" length="190.46" width="3.50" shape="1.12,-14.07 59.68,-17.73 119.29,-36.61 179.12,-71.51"/>
     </edge>
     <edge id="main" from="A" to="B" priority="3">
-        <lane id="main_0" index="0" speed="27.78" length="294.69" width="3.50" shape="-296.00,-8.75 -1.31,-8.75"/>
-        <lane id="main_1" index="1" speed="27.78" length="294.69" width="3.50" shape="-296.00,-5.25 -1.31,-5.25"/>
-        <lane id="main_2" index="2" speed="27.78" length="294.69" width="3.50" shape="-296.00,-1.75 -1.31,-1.75"/>
+        <lane id="main_0" index="0" speed="11.11" length="294.69" width="3.50" shape="-296.00,-8.75 -1.31,-8.75"/>
+        <lane id="main_1" index="1" speed="11.11" length="294.69" width="3.50" shape="-296.00,-5.25 -1.31,-5.25"/>
+        <lane id="main_2" index="2" speed="11.11" length="294.69" width="3.50" shape="-296.00,-1.75 -1.31,-1.75"/>
     </edge>
     <edge id="out" from="B" to="C" priority="3">
-        <lane id="out_0" index="0" speed="27.78" length="298.22" width="3.50" shape="1.67,-5.25 300.00,-5.25"/>
-        <lane id="out_1" index="1" speed="27.78" length="298.22" width="3.50" shape="1.89,-1.75 300.00,-1.75"/>
+        <lane id="out_0" index="0" speed="11.11" length="298.22" width="3.50" shape="1.67,-5.25 300.00,-5.25"/>
+        <lane id="out_1" index="1" speed="11.11" length="298.22" width="3.50" shape="1.89,-1.75 300.00,-1.75"/>
     </edge>
     <edge id="up" from="U" to="A" priority="3">
         <lane id="up_0" index="0" speed="27.78" length="196.00" width="3.50" shape="-500.00,-5.25 -304.00,-5.25"/>

@@ -24,7 +24,7 @@
         <lane id=":D_4_0" index="0" disallow="pedestrian" speed="6.62" length="6.17" width="3.50" shape="-7.50,-1.75 -4.98,-2.11 -3.19,-3.19 -2.40,-4.50"/>
     </edge>
     <edge id=":D_5" function="internal">
-        <lane id=":D_5_0" index="0" disallow="pedestrian" speed="13.89" length="15.00" width="3.50" shape="-7.50,-1.75 7.50,-1.75"/>
+        <lane id=":D_5_0" index="0" disallow="pedestrian" speed="11.11" length="15.00" width="3.50" shape="-7.50,-1.75 7.50,-1.75"/>
     </edge>
     <edge id=":D_7" function="internal">
         <lane id=":D_7_0" index="0" disallow="pedestrian" speed="6.62" length="3.11" width="3.50" shape="-2.40,-4.50 -2.11,-4.98 -1.75,-7.50"/>
@@ -48,7 +48,7 @@
         <lane id=":F_0_0" index="0" disallow="pedestrian" speed="13.89" length="0.10" width="3.50" shape="120.00,1.75 120.00,1.75"/>
     </edge>
     <edge id=":F_1" function="internal">
-        <lane id=":F_1_0" index="0" disallow="pedestrian" speed="10.42" length="0.10" width="3.50" shape="120.00,-1.75 120.00,-1.75"/>
+        <lane id=":F_1_0" index="0" disallow="pedestrian" speed="7.63" length="0.10" width="3.50" shape="120.00,-1.75 120.00,-1.75"/>
     </edge>
     <edge id=":F_w0" function="walkingarea">
         <lane id=":F_w0_0" index="0" allow="pedestrian" speed="2.78" length="0.10" width="2.00" shape="120.00,3.50 120.00,5.50 120.00,3.50"/>
@@ -79,8 +79,8 @@
         <lane id="eb_in_1" index="1" disallow="pedestrian" speed="13.89" length="242.50" width="3.50" shape="-250.00,-1.75 -7.50,-1.75"/>
     </edge>
     <edge id="eb_out" from="D" to="F" priority="3">
-        <lane id="eb_out_0" index="0" allow="pedestrian" speed="13.89" length="112.50" width="2.00" shape="7.50,-4.50 120.00,-4.50"/>
-        <lane id="eb_out_1" index="1" disallow="pedestrian" speed="13.89" length="112.50" width="3.50" shape="7.50,-1.75 120.00,-1.75"/>
+        <lane id="eb_out_0" index="0" allow="pedestrian" speed="8.33" length="112.50" width="2.00" shape="7.50,-4.50 120.00,-4.50"/>
+        <lane id="eb_out_1" index="1" disallow="pedestrian" speed="8.33" length="112.50" width="3.50" shape="7.50,-1.75 120.00,-1.75"/>
     </edge>
     <edge id="eb_slow" from="F" to="E" priority="3">
         <lane id="eb_slow_0" index="0" allow="pedestrian" speed="6.94" length="200.00" width="2.00" shape="120.00,-4.50 320.00,-4.50"/>

@@ -6,23 +6,23 @@
     <location netOffset="0.00,0.00" convBoundary="-450.00,0.00,300.00,0.00" origBoundary="-450.00,0.00,300.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="22.22" length="8.00" width="3.50" shape="-254.00,-5.25 -246.00,-5.25"/>
-        <lane id=":A_0_1" index="1" speed="22.22" length="8.00" width="3.50" shape="-254.00,-1.75 -246.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="16.66" length="8.00" width="3.50" shape="-254.00,-5.25 -246.00,-5.25"/>
+        <lane id=":A_0_1" index="1" speed="16.66" length="8.00" width="3.50" shape="-254.00,-1.75 -246.00,-1.75"/>
     </edge>
     <edge id=":Z_0" function="internal">
-        <lane id=":Z_0_0" index="0" speed="22.22" length="8.32" width="3.50" shape="-4.00,-8.75 -1.52,-8.20 0.00,-7.00 1.52,-5.80 4.00,-5.25"/>
-        <lane id=":Z_0_1" index="1" speed="22.22" length="8.32" width="3.50" shape="-4.00,-5.25 4.00,-5.25"/>
-        <lane id=":Z_0_2" index="2" speed="22.22" length="8.32" width="3.50" shape="-4.00,-1.75 4.00,-1.75"/>
+        <lane id=":Z_0_0" index="0" speed="11.11" length="8.32" width="3.50" shape="-4.00,-8.75 -1.52,-8.20 0.00,-7.00 1.52,-5.80 4.00,-5.25"/>
+        <lane id=":Z_0_1" index="1" speed="11.11" length="8.32" width="3.50" shape="-4.00,-5.25 4.00,-5.25"/>
+        <lane id=":Z_0_2" index="2" speed="11.11" length="8.32" width="3.50" shape="-4.00,-1.75 4.00,-1.75"/>
     </edge>
 
     <edge id="main" from="A" to="Z" priority="3">
-        <lane id="main_0" index="0" speed="22.22" length="242.00" width="3.50" shape="-246.00,-8.75 -4.00,-8.75"/>
-        <lane id="main_1" index="1" speed="22.22" length="242.00" width="3.50" shape="-246.00,-5.25 -4.00,-5.25"/>
-        <lane id="main_2" index="2" speed="22.22" length="242.00" width="3.50" shape="-246.00,-1.75 -4.00,-1.75"/>
+        <lane id="main_0" index="0" speed="11.11" length="242.00" width="3.50" shape="-246.00,-8.75 -4.00,-8.75"/>
+        <lane id="main_1" index="1" speed="11.11" length="242.00" width="3.50" shape="-246.00,-5.25 -4.00,-5.25"/>
+        <lane id="main_2" index="2" speed="11.11" length="242.00" width="3.50" shape="-246.00,-1.75 -4.00,-1.75"/>
     </edge>
     <edge id="out" from="Z" to="D" priority="3">
-        <lane id="out_0" index="0" speed="22.22" length="296.00" width="3.50" shape="4.00,-5.25 300.00,-5.25"/>
-        <lane id="out_1" index="1" speed="22.22" length="296.00" width="3.50" shape="4.00,-1.75 300.00,-1.75"/>
+        <lane id="out_0" index="0" speed="11.11" length="296.00" width="3.50" shape="4.00,-5.25 300.00,-5.25"/>
+        <lane id="out_1" index="1" speed="11.11" length="296.00" width="3.50" shape="4.00,-1.75 300.00,-1.75"/>
     </edge>
     <edge id="up" from="U" to="A" priority="3">
         <lane id="up_0" index="0" speed="22.22" length="196.00" width="3.50" shape="-450.00,-5.25 -254.00,-5.25"/>

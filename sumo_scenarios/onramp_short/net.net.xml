@@ -6,33 +6,33 @@
     <location netOffset="0.00,0.00" convBoundary="-500.00,-70.00,400.00,0.00" origBoundary="-500.00,-70.00,400.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="27.78" length="0.10" width="3.50" shape="-300.00,-5.25 -300.00,-5.25"/>
-        <lane id=":A_0_1" index="1" speed="27.78" length="0.10" width="3.50" shape="-300.00,-1.75 -300.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="22.23" length="0.10" width="3.50" shape="-300.00,-5.25 -300.00,-5.25"/>
+        <lane id=":A_0_1" index="1" speed="22.23" length="0.10" width="3.50" shape="-300.00,-1.75 -300.00,-1.75"/>
     </edge>
     <edge id=":B_0" function="internal">
-        <lane id=":B_0_0" index="0" speed="25.00" length="3.48" width="3.50" shape="-1.50,-10.51 1.50,-8.75"/>
+        <lane id=":B_0_0" index="0" speed="19.45" length="3.48" width="3.50" shape="-1.50,-10.51 1.50,-8.75"/>
     </edge>
     <edge id=":B_1" function="internal">
-        <lane id=":B_1_0" index="0" speed="27.78" length="3.00" width="3.50" shape="-1.50,-5.25 1.50,-5.25"/>
-        <lane id=":B_1_1" index="1" speed="27.78" length="3.00" width="3.50" shape="-1.50,-1.75 1.50,-1.75"/>
+        <lane id=":B_1_0" index="0" speed="16.67" length="3.00" width="3.50" shape="-1.50,-5.25 1.50,-5.25"/>
+        <lane id=":B_1_1" index="1" speed="16.67" length="3.00" width="3.50" shape="-1.50,-1.75 1.50,-1.75"/>
     </edge>
     <edge id=":C_0" function="internal">
-        <lane id=":C_0_0" index="0" speed="27.78" length="8.00" width="3.50" shape="96.00,-5.25 104.00,-5.25"/>
-        <lane id=":C_0_1" index="1" speed="27.78" length="8.00" width="3.50" shape="96.00,-1.75 104.00,-1.75"/>
+        <lane id=":C_0_0" index="0" speed="16.67" length="8.00" width="3.50" shape="96.00,-5.25 104.00,-5.25"/>
+        <lane id=":C_0_1" index="1" speed="16.67" length="8.00" width="3.50" shape="96.00,-1.75 104.00,-1.75"/>
     </edge>
 
     <edge id="accel" from="B" to="C" priority="3">
-        <lane id="accel_0" index="0" speed="27.78" length="94.50" width="3.50" acceleration="1" shape="1.50,-8.75 96.00,-8.75"/>
-        <lane id="accel_1" index="1" speed="27.78" length="94.50" width="3.50" shape="1.50,-5.25 96.00,-5.25"/>
-        <lane id="accel_2" index="2" speed="27.78" length="94.50" width="3.50" shape="1.50,-1.75 96.00,-1.75"/>
+        <lane id="accel_0" index="0" speed="16.67" length="94.50" width="3.50" acceleration="1" shape="1.50,-8.75 96.00,-8.75"/>
+        <lane id="accel_1" index="1" speed="16.67" length="94.50" width="3.50" shape="1.50,-5.25 96.00,-5.25"/>
+        <lane id="accel_2" index="2" speed="16.67" length="94.50" width="3.50" shape="1.50,-1.75 96.00,-1.75"/>
     </edge>
     <edge id="main" from="A" to="B" priority="3">
-        <lane id="main_0" index="0" speed="27.78" length="298.50" width="3.50" shape="-300.00,-5.25 -1.50,-5.25"/>
-        <lane id="main_1" index="1" speed="27.78" length="298.50" width="3.50" shape="-300.00,-1.75 -1.50,-1.75"/>
+        <lane id="main_0" index="0" speed="16.67" length="298.50" width="3.50" shape="-300.00,-5.25 -1.50,-5.25"/>
+        <lane id="main_1" index="1" speed="16.67" length="298.50" width="3.50" shape="-300.00,-1.75 -1.50,-1.75"/>
     </edge>
     <edge id="out" from="C" to="D" priority="3">
-        <lane id="out_0" index="0" speed="27.78" length="296.00" width="3.50" shape="104.00,-5.25 400.00,-5.25"/>
-        <lane id="out_1" index="1" speed="27.78" length="296.00" width="3.50" shape="104.00,-1.75 400.00,-1.75"/>
+        <lane id="out_0" index="0" speed="16.67" length="296.00" width="3.50" shape="104.00,-5.25 400.00,-5.25"/>
+        <lane id="out_1" index="1" speed="16.67" length="296.00" width="3.50" shape="104.00,-1.75 400.00,-1.75"/>
     </edge>
     <edge id="ramp" from="R" to="B" priority="1" shape="-230.00,-70.00 -120.00,-30.00 -40.00,-9.00 0.00,-8.75">
         <lane id="ramp_0" index="0" speed="22.22" length="237.64" width="3.50" shape="-229.40,-71.64 -119.48,-31.67 -39.77,-10.75 -1.50,-10.51"/>

@@ -6,41 +6,41 @@
     <location netOffset="0.00,0.00" convBoundary="-500.00,-70.00,440.00,0.00" origBoundary="-500.00,-70.00,440.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="22.22" length="0.10" width="3.50" shape="-300.00,-5.25 -300.00,-5.25"/>
-        <lane id=":A_0_1" index="1" speed="22.22" length="0.10" width="3.50" shape="-300.00,-1.75 -300.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="16.66" length="0.10" width="3.50" shape="-300.00,-5.25 -300.00,-5.25"/>
+        <lane id=":A_0_1" index="1" speed="16.66" length="0.10" width="3.50" shape="-300.00,-1.75 -300.00,-1.75"/>
     </edge>
     <edge id=":B_0" function="internal">
-        <lane id=":B_0_0" index="0" speed="22.22" length="3.48" width="3.50" shape="-1.50,-10.51 1.50,-8.75"/>
+        <lane id=":B_0_0" index="0" speed="16.66" length="3.48" width="3.50" shape="-1.50,-10.51 1.50,-8.75"/>
     </edge>
     <edge id=":B_1" function="internal">
-        <lane id=":B_1_0" index="0" speed="22.22" length="3.00" width="3.50" shape="-1.50,-5.25 1.50,-5.25"/>
-        <lane id=":B_1_1" index="1" speed="22.22" length="3.00" width="3.50" shape="-1.50,-1.75 1.50,-1.75"/>
+        <lane id=":B_1_0" index="0" speed="11.11" length="3.00" width="3.50" shape="-1.50,-5.25 1.50,-5.25"/>
+        <lane id=":B_1_1" index="1" speed="11.11" length="3.00" width="3.50" shape="-1.50,-1.75 1.50,-1.75"/>
     </edge>
     <edge id=":C_0" function="internal">
-        <lane id=":C_0_0" index="0" speed="22.22" length="8.32" width="3.50" shape="76.00,-8.75 78.48,-8.20 80.00,-7.00 81.52,-5.80 84.00,-5.25"/>
-        <lane id=":C_0_1" index="1" speed="22.22" length="8.32" width="3.50" shape="76.00,-5.25 84.00,-5.25"/>
-        <lane id=":C_0_2" index="2" speed="22.22" length="8.32" width="3.50" shape="76.00,-1.75 84.00,-1.75"/>
+        <lane id=":C_0_0" index="0" speed="11.11" length="8.32" width="3.50" shape="76.00,-8.75 78.48,-8.20 80.00,-7.00 81.52,-5.80 84.00,-5.25"/>
+        <lane id=":C_0_1" index="1" speed="11.11" length="8.32" width="3.50" shape="76.00,-5.25 84.00,-5.25"/>
+        <lane id=":C_0_2" index="2" speed="11.11" length="8.32" width="3.50" shape="76.00,-1.75 84.00,-1.75"/>
     </edge>
     <edge id=":D_0" function="internal">
-        <lane id=":D_0_0" index="0" speed="22.22" length="8.48" width="3.50" shape="136.00,-5.25 138.48,-4.70 140.00,-3.50 141.52,-2.30 144.00,-1.75"/>
-        <lane id=":D_0_1" index="1" speed="22.22" length="8.48" width="3.50" shape="136.00,-1.75 144.00,-1.75"/>
+        <lane id=":D_0_0" index="0" speed="11.11" length="8.48" width="3.50" shape="136.00,-5.25 138.48,-4.70 140.00,-3.50 141.52,-2.30 144.00,-1.75"/>
+        <lane id=":D_0_1" index="1" speed="11.11" length="8.48" width="3.50" shape="136.00,-1.75 144.00,-1.75"/>
     </edge>
 
     <edge id="accel" from="B" to="C" priority="3">
-        <lane id="accel_0" index="0" speed="22.22" length="74.50" width="3.50" acceleration="1" shape="1.50,-8.75 76.00,-8.75"/>
-        <lane id="accel_1" index="1" speed="22.22" length="74.50" width="3.50" shape="1.50,-5.25 76.00,-5.25"/>
-        <lane id="accel_2" index="2" speed="22.22" length="74.50" width="3.50" shape="1.50,-1.75 76.00,-1.75"/>
+        <lane id="accel_0" index="0" speed="11.11" length="74.50" width="3.50" acceleration="1" shape="1.50,-8.75 76.00,-8.75"/>
+        <lane id="accel_1" index="1" speed="11.11" length="74.50" width="3.50" shape="1.50,-5.25 76.00,-5.25"/>
+        <lane id="accel_2" index="2" speed="11.11" length="74.50" width="3.50" shape="1.50,-1.75 76.00,-1.75"/>
     </edge>
     <edge id="main" from="A" to="B" priority="3">
-        <lane id="main_0" index="0" speed="22.22" length="298.50" width="3.50" shape="-300.00,-5.25 -1.50,-5.25"/>
-        <lane id="main_1" index="1" speed="22.22" length="298.50" width="3.50" shape="-300.00,-1.75 -1.50,-1.75"/>
+        <lane id="main_0" index="0" speed="11.11" length="298.50" width="3.50" shape="-300.00,-5.25 -1.50,-5.25"/>
+        <lane id="main_1" index="1" speed="11.11" length="298.50" width="3.50" shape="-300.00,-1.75 -1.50,-1.75"/>
     </edge>
     <edge id="mid" from="C" to="D" priority="3">
-        <lane id="mid_0" index="0" speed="22.22" length="52.00" width="3.50" shape="84.00,-5.25 136.00,-5.25"/>
-        <lane id="mid_1" index="1" speed="22.22" length="52.00" width="3.50" shape="84.00,-1.75 136.00,-1.75"/>
+        <lane id="mid_0" index="0" speed="11.11" length="52.00" width="3.50" shape="84.00,-5.25 136.00,-5.25"/>
+        <lane id="mid_1" index="1" speed="11.11" length="52.00" width="3.50" shape="84.00,-1.75 136.00,-1.75"/>
     </edge>
     <edge id="out" from="D" to="E" priority="3">
-        <lane id="out_0" index="0" speed="22.22" length="296.00" width="3.50" shape="144.00,-1.75 440.00,-1.75"/>
+        <lane id="out_0" index="0" speed="11.11" length="296.00" width="3.50" shape="144.00,-1.75 440.00,-1.75"/>
     </edge>
     <edge id="ramp" from="R" to="B" priority="1" shape="-230.00,-70.00 -120.00,-30.00 -40.00,-9.00 0.00,-8.75">
         <lane id="ramp_0" index="0" speed="22.22" length="237.64" width="3.50" shape="-229.40,-71.64 -119.48,-31.67 -39.77,-10.75 -1.50,-10.51"/>

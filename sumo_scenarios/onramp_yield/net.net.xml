@@ -6,24 +6,24 @@
     <location netOffset="0.00,0.00" convBoundary="-450.00,-75.00,300.00,0.00" origBoundary="-450.00,-75.00,300.00,0.00" projParameter="!"/>
 
     <edge id=":A_0" function="internal">
-        <lane id=":A_0_0" index="0" speed="22.22" length="0.10" width="3.50" shape="-250.00,-5.25 -250.00,-5.25"/>
-        <lane id=":A_0_1" index="1" speed="22.22" length="0.10" width="3.50" shape="-250.00,-1.75 -250.00,-1.75"/>
+        <lane id=":A_0_0" index="0" speed="16.66" length="0.10" width="3.50" shape="-250.00,-5.25 -250.00,-5.25"/>
+        <lane id=":A_0_1" index="1" speed="16.66" length="0.10" width="3.50" shape="-250.00,-1.75 -250.00,-1.75"/>
     </edge>
     <edge id=":B_0" function="internal">
-        <lane id=":B_0_0" index="0" speed="18.05" length="16.17" width="3.50" shape="-17.81,-10.28 -14.66,-8.60 -11.54,-6.97 -7.78,-5.74 -2.69,-5.25"/>
+        <lane id=":B_0_0" index="0" speed="12.50" length="16.17" width="3.50" shape="-17.81,-10.28 -14.66,-8.60 -11.54,-6.97 -7.78,-5.74 -2.69,-5.25"/>
     </edge>
     <edge id=":B_1" function="internal">
-        <lane id=":B_1_0" index="0" speed="22.22" length="16.25" width="3.50" shape="-18.93,-5.25 -2.69,-5.25"/>
-        <lane id=":B_1_1" index="1" speed="22.22" length="16.25" width="3.50" shape="-18.93,-1.75 -2.69,-1.75"/>
+        <lane id=":B_1_0" index="0" speed="11.11" length="16.25" width="3.50" shape="-18.93,-5.25 -2.69,-5.25"/>
+        <lane id=":B_1_1" index="1" speed="11.11" length="16.25" width="3.50" shape="-18.93,-1.75 -2.69,-1.75"/>
     </edge>
 
     <edge id="main" from="A" to="B" priority="3">
-        <lane id="main_0" index="0" speed="22.22" length="231.07" width="3.50" shape="-250.00,-5.25 -18.93,-5.25"/>
-        <lane id="main_1" index="1" speed="22.22" length="231.07" width="3.50" shape="-250.00,-1.75 -18.93,-1.75"/>
+        <lane id="main_0" index="0" speed="11.11" length="231.07" width="3.50" shape="-250.00,-5.25 -18.93,-5.25"/>
+        <lane id="main_1" index="1" speed="11.11" length="231.07" width="3.50" shape="-250.00,-1.75 -18.93,-1.75"/>
     </edge>
     <edge id="out" from="B" to="C" priority="3">
-        <lane id="out_0" index="0" speed="22.22" length="302.69" width="3.50" shape="-2.69,-5.25 300.00,-5.25"/>
-        <lane id="out_1" index="1" speed="22.22" length="302.69" width="3.50" shape="-2.69,-1.75 300.00,-1.75"/>
+        <lane id="out_0" index="0" speed="11.11" length="302.69" width="3.50" shape="-2.69,-5.25 300.00,-5.25"/>
+        <lane id="out_1" index="1" speed="11.11" length="302.69" width="3.50" shape="-2.69,-1.75 300.00,-1.75"/>
     </edge>
     <edge id="ramp" from="R" to="B" priority="1">
         <lane id="ramp_0" index="0" speed="13.89" length="156.21" width="3.50" shape="-159.26,-76.58 -17.81,-10.28"/>

@@ -6,7 +6,7 @@
     <location netOffset="0.00,0.00" convBoundary="-250.00,-120.00,250.00,0.00" origBoundary="-250.00,-120.00,250.00,0.00" projParameter="!"/>
 
     <edge id=":C_0" function="internal">
-        <lane id=":C_0_0" index="0" speed="13.89" length="15.00" width="3.50" shape="7.50,1.75 -7.50,1.75"/>
+        <lane id=":C_0_0" index="0" speed="11.11" length="15.00" width="3.50" shape="7.50,1.75 -7.50,1.75"/>
     </edge>
     <edge id=":C_1" function="internal">
         <lane id=":C_1_0" index="0" speed="8.22" length="4.50" width="3.50" shape="7.50,1.75 3.45,1.17 3.10,0.96"/>
@@ -24,26 +24,50 @@
         <lane id=":C_4_0" index="0" speed="6.62" length="9.27" width="3.50" shape="-7.50,-1.75 -4.98,-2.11 -3.19,-3.19 -2.11,-4.98 -1.75,-7.50"/>
     </edge>
     <edge id=":C_5" function="internal">
-        <lane id=":C_5_0" index="0" speed="13.89" length="15.00" width="3.50" shape="-7.50,-1.75 7.50,-1.75"/>
+        <lane id=":C_5_0" index="0" speed="11.11" length="15.00" width="3.50" shape="-7.50,-1.75 7.50,-1.75"/>
+    </edge>
+    <edge id=":F_0" function="internal">
+        <lane id=":F_0_0" index="0" speed="13.89" length="0.10" width="3.50" shape="120.00,1.75 120.00,1.75"/>
+    </edge>
+    <edge id=":F_1" function="internal">
+        <lane id=":F_1_0" index="0" speed="8.33" length="0.10" width="3.50" shape="120.00,-1.75 120.00,-1.75"/>
+    </edge>
+    <edge id=":G_0" function="internal">
+        <lane id=":G_0_0" index="0" speed="8.33" length="0.10" width="3.50" shape="-120.00,1.75 -120.00,1.75"/>
+    </edge>
+    <edge id=":G_1" function="internal">
+        <lane id=":G_1_0" index="0" speed="13.89" length="0.10" width="3.50" shape="-120.00,-1.75 -120.00,-1.75"/>
     </edge>
 
-    <edge id="ce" from="C" to="E" priority="3">
-        <lane id="ce_0" index="0" speed="13.89" length="242.50" width="3.50" shape="7.50,-1.75 250.00,-1.75"/>
+    <edge id="ce" from="C" to="F" priority="3">
+        <lane id="ce_0" index="0" speed="8.33" length="112.50" width="3.50" shape="7.50,-1.75 120.00,-1.75"/>
+    </edge>
+    <edge id="ce_out" from="F" to="E" priority="3">
+        <lane id="ce_out_0" index="0" speed="8.33" length="130.00" width="3.50" shape="120.00,-1.75 250.00,-1.75"/>
     </edge>
     <edge id="cs" from="C" to="S" priority="1">
         <lane id="cs_0" index="0" speed="13.89" length="112.50" width="3.50" shape="-1.75,-7.50 -1.75,-120.00"/>
     </edge>
-    <edge id="cw" from="C" to="W" priority="3">
-        <lane id="cw_0" index="0" speed="13.89" length="242.50" width="3.50" shape="-7.50,1.75 -250.00,1.75"/>
+    <edge id="cw" from="C" to="G" priority="3">
+        <lane id="cw_0" index="0" speed="8.33" length="112.50" width="3.50" shape="-7.50,1.75 -120.00,1.75"/>
     </edge>
-    <edge id="ec" from="E" to="C" priority="3">
-        <lane id="ec_0" index="0" speed="13.89" length="242.50" width="3.50" shape="250.00,1.75 7.50,1.75"/>
+    <edge id="cw_out" from="G" to="W" priority="3">
+        <lane id="cw_out_0" index="0" speed="8.33" length="130.00" width="3.50" shape="-120.00,1.75 -250.00,1.75"/>
+    </edge>
+    <edge id="ec" from="F" to="C" priority="3">
+        <lane id="ec_0" index="0" speed="13.89" length="112.50" width="3.50" shape="120.00,1.75 7.50,1.75"/>
+    </edge>
+    <edge id="ec_in" from="E" to="F" priority="3">
+        <lane id="ec_in_0" index="0" speed="13.89" length="130.00" width="3.50" shape="250.00,1.75 120.00,1.75"/>
     </edge>
     <edge id="sc" from="S" to="C" priority="1">
         <lane id="sc_0" index="0" speed="13.89" length="112.50" width="3.50" shape="1.75,-120.00 1.75,-7.50"/>
     </edge>
-    <edge id="wc" from="W" to="C" priority="3">
-        <lane id="wc_0" index="0" speed="13.89" length="242.50" width="3.50" shape="-250.00,-1.75 -7.50,-1.75"/>
+    <edge id="wc" from="G" to="C" priority="3">
+        <lane id="wc_0" index="0" speed="13.89" length="112.50" width="3.50" shape="-120.00,-1.75 -7.50,-1.75"/>
+    </edge>
+    <edge id="wc_in" from="W" to="G" priority="3">
+        <lane id="wc_in_0" index="0" speed="13.89" length="130.00" width="3.50" shape="-250.00,-1.75 -120.00,-1.75"/>
     </edge>
 
     <junction id="C" type="priority_stop" x="0.00" y="0.00" incLanes="ec_0 sc_0 wc_0" intLanes=":C_0_0 :C_6_0 :C_2_0 :C_3_0 :C_4_0 :C_5_0" shape="7.50,3.50 7.50,-3.50 5.28,-3.94 4.50,-4.50 3.94,-5.28 3.61,-6.28 3.50,-7.50 -3.50,-7.50 -3.94,-5.28 -4.50,-4.50 -5.28,-3.94 -6.28,-3.61 -7.50,-3.50 -7.50,3.50">
@@ -54,18 +78,30 @@
         <request index="4" response="000000" foes="000010" cont="0"/>
         <request index="5" response="000000" foes="001110" cont="0"/>
     </junction>
-    <junction id="E" type="dead_end" x="250.00" y="0.00" incLanes="ce_0" intLanes="" shape="250.00,0.00 250.00,-3.50 250.00,0.00"/>
+    <junction id="E" type="dead_end" x="250.00" y="0.00" incLanes="ce_out_0" intLanes="" shape="250.00,0.00 250.00,-3.50 250.00,0.00"/>
+    <junction id="F" type="priority" x="120.00" y="0.00" incLanes="ec_in_0 ce_0" intLanes=":F_0_0 :F_1_0" shape="120.00,3.50 120.00,-3.50 120.00,3.50">
+        <request index="0" response="00" foes="00" cont="0"/>
+        <request index="1" response="00" foes="00" cont="0"/>
+    </junction>
+    <junction id="G" type="priority" x="-120.00" y="0.00" incLanes="cw_0 wc_in_0" intLanes=":G_0_0 :G_1_0" shape="-120.00,3.50 -120.00,-3.50 -120.00,3.50">
+        <request index="0" response="00" foes="00" cont="0"/>
+        <request index="1" response="00" foes="00" cont="0"/>
+    </junction>
     <junction id="S" type="dead_end" x="0.00" y="-120.00" incLanes="cs_0" intLanes="" shape="0.00,-120.00 -3.50,-120.00 0.00,-120.00"/>
-    <junction id="W" type="dead_end" x="-250.00" y="0.00" incLanes="cw_0" intLanes="" shape="-250.00,0.00 -250.00,3.50 -250.00,0.00"/>
+    <junction id="W" type="dead_end" x="-250.00" y="0.00" incLanes="cw_out_0" intLanes="" shape="-250.00,0.00 -250.00,3.50 -250.00,0.00"/>
 
     <junction id=":C_6_0" type="internal" x="3.10" y="0.96" incLanes=":C_1_0 wc_0" intLanes=":C_3_0 :C_4_0 :C_5_0"/>
 
+    <connection from="ce" to="ce_out" fromLane="0" toLane="0" via=":F_1_0" dir="s" state="M"/>
+    <connection from="cw" to="cw_out" fromLane="0" toLane="0" via=":G_0_0" dir="s" state="M"/>
     <connection from="ec" to="cw" fromLane="0" toLane="0" via=":C_0_0" dir="s" state="M"/>
     <connection from="ec" to="cs" fromLane="0" toLane="0" via=":C_1_0" dir="l" state="m"/>
+    <connection from="ec_in" to="ec" fromLane="0" toLane="0" via=":F_0_0" dir="s" state="M"/>
     <connection from="sc" to="ce" fromLane="0" toLane="0" via=":C_2_0" dir="r" state="s"/>
     <connection from="sc" to="cw" fromLane="0" toLane="0" via=":C_3_0" dir="l" state="s"/>
     <connection from="wc" to="cs" fromLane="0" toLane="0" via=":C_4_0" dir="r" state="M"/>
     <connection from="wc" to="ce" fromLane="0" toLane="0" via=":C_5_0" dir="s" state="M"/>
+    <connection from="wc_in" to="wc" fromLane="0" toLane="0" via=":G_1_0" dir="s" state="M"/>
 
     <connection from=":C_0" to="cw" fromLane="0" toLane="0" dir="s" state="M"/>
     <connection from=":C_1" to="cs" fromLane="0" toLane="0" via=":C_6_0" dir="l" state="m"/>
@@ -74,5 +110,9 @@
     <connection from=":C_3" to="cw" fromLane="0" toLane="0" dir="l" state="M"/>
     <connection from=":C_4" to="cs" fromLane="0" toLane="0" dir="r" state="M"/>
     <connection from=":C_5" to="ce" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":F_0" to="ec" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":F_1" to="ce_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":G_0" to="cw_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":G_1" to="wc" fromLane="0" toLane="0" dir="s" state="M"/>
 
 </net>
