@@ -122,3 +122,22 @@ def test_loss_with_only_the_ego_is_finite(variant):
     total.backward()
     assert torch.isfinite(total)
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+def test_rigid_motion_of_the_scene_itself_leaves_predictions_unchanged():
+    """Featurizer and model together: move every pose of the Scene (the ego leaves the origin)."""
+    model, fc = tiny(), FeatureConfig()
+    scene = make_episode(4, n_scenes=1, n_vehicles=8, n_lanes=3)[0]
+    moved = dataclasses.replace(scene)
+    c, s, dx, dy, th = math.cos(0.9), math.sin(0.9), 37.0, -12.0, 0.9
+    for block in ("vehicles", "road", "lights", "stops", "pedestrians", "route"):
+        a = getattr(scene, block).copy()
+        m = getattr(scene, block + "_mask")
+        x, y = a[m, 0].copy(), a[m, 1].copy()
+        a[m, 0], a[m, 1], a[m, 2] = c * x - s * y + dx, s * x + c * y + dy, a[m, 2] + th
+        setattr(moved, block, a)
+    with torch.no_grad():
+        p0 = model(to_tensors(featurize([scene], fc)))
+        p1 = model(to_tensors(featurize([moved], fc)))
+    assert p0.mean.shape == p1.mean.shape
+    torch.testing.assert_close(p1.mean, p0.mean, atol=1e-4, rtol=0)
