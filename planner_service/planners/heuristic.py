@@ -3,10 +3,12 @@
 Autopilot (reference §7.1), every tick:
   1. aim at the route point about 0.5 s ahead; target speed = the speed limit (capped by the
      curvature of the route ahead),
-  2. extrapolate every other vehicle at constant velocity and the ego along its route at the
-     target speed, every 0.1 s up to the look-ahead (`junction_lookahead_s` near a junction,
-     `lookahead_s` elsewhere); if the ego's front half-box (width x `bbox_factor`) meets
-     another box at the same instant: brake,
+  2. extrapolate every other vehicle at constant velocity and the ego along its route,
+     accelerating to the target speed (the reference holds the target speed from the start,
+     which from standstill puts the ego far ahead of where it can be), every 0.1 s up to the look-ahead (`junction_lookahead_s` near a junction,
+     `lookahead_s` elsewhere); if the ego's front half-box (width x `bbox_factor`; the whole
+     box while the route shifts the ego sideways, i.e. a lane change) meets another box at
+     the same instant: brake,
   3. a static safety box ahead of the ego: anything inside it: brake.
 """
 from __future__ import annotations
@@ -22,6 +24,7 @@ from planner_service.planners.base import Planner
 from planner_service.wire import Scene, Target, col
 
 LAT_ACCEL_MPS2 = 3.0  # comfortable lateral acceleration for the curve speed cap
+ACCEL_MPS2 = 3.0  # the ego's acceleration limit (bridge.ego.EgoParams.max_accel_mps2), for the extrapolation
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,17 @@ def _interp_route(xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, d: np.ndarray)
     return np.stack([x, y, yy], 1)
 
 
+def _lane_change(xy: np.ndarray, yaw: np.ndarray, v: float, lateral_m: float = 1.0) -> bool:
+    """Does the route ahead shift the ego sideways (a lane change) rather than just curve?
+    A circular arc from the ego's pose satisfies y = x tan(yaw / 2); a residual of more than
+    `lateral_m` within max(20 m, 2 s) ahead means the route leaves the current lane."""
+    ahead = (xy[:, 0] > 0.5) & (xy[:, 0] < max(20.0, 2.0 * v))
+    if not ahead.any():
+        return False
+    resid = xy[ahead, 1] - xy[ahead, 0] * np.tan(np.clip(yaw[ahead], -1.4, 1.4) / 2)
+    return bool(np.abs(resid).max() > lateral_m)
+
+
 class Autopilot(Planner):
     name = "autopilot"
 
@@ -70,7 +84,8 @@ class Autopilot(Planner):
     def info(self) -> dict:
         return {"planner": self.name, "model": "rule-based", "config": asdict(self.config)}
 
-    def _hazard(self, scene: Scene, xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, v_plan: float, horizon_s: float) -> bool:
+    def _hazard(self, scene: Scene, xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, v_plan: float, horizon_s: float,
+                lane_change: bool = False) -> bool:
         c = self.config
         V = scene.vehicles
         m = scene.vehicles_mask.copy()
@@ -94,11 +109,16 @@ class Autopilot(Planner):
         if n <= 0:
             return False
         t = np.arange(1, n + 1) * c.step_s  # [T]
-        ego = _interp_route(xy, yaw, s, v_plan * t)
-        # front half-box of the ego: centred L/4 ahead of its centre
-        fx = ego[:, 0] + L / 4 * np.cos(ego[:, 2])
-        fy = ego[:, 1] + L / 4 * np.sin(ego[:, 2])
-        front = np.stack([fx, fy, ego[:, 2], np.full(n, L / 2), np.full(n, W * c.bbox_factor)], 1)  # [T, 5]
+        # the ego along its route, accelerating (at most ACCEL_MPS2) from its speed to v_plan
+        v0 = min(scene.ego_speed_mps, v_plan)
+        t_acc = (v_plan - v0) / ACCEL_MPS2
+        dist = np.where(t < t_acc, v0 * t + 0.5 * ACCEL_MPS2 * t**2, v0 * t_acc + 0.5 * ACCEL_MPS2 * t_acc**2 + v_plan * (t - t_acc))
+        ego = _interp_route(xy, yaw, s, dist)
+        # front half-box of the ego (centred L/4 ahead of its centre), the whole box in a lane change
+        off, length = (0.0, L) if lane_change else (L / 4, L / 2)
+        fx = ego[:, 0] + off * np.cos(ego[:, 2])
+        fy = ego[:, 1] + off * np.sin(ego[:, 2])
+        front = np.stack([fx, fy, ego[:, 2], np.full(n, length), np.full(n, W * c.bbox_factor)], 1)  # [T, 5]
         ox = others[None, :, 0] + others[None, :, 3] * np.cos(others[None, :, 2]) * t[:, None]
         oy = others[None, :, 1] + others[None, :, 3] * np.sin(others[None, :, 2]) * t[:, None]
         ob = np.stack([ox, oy, np.broadcast_to(others[None, :, 2], ox.shape),
@@ -123,7 +143,7 @@ class Autopilot(Planner):
         jn = road[road[:, col("road", "in_junction")] > 0.5]
         near_junction = bool(((np.hypot(jn[:, 0], jn[:, 1]) < c.junction_near_m + v) & (jn[:, 0] > -5.0)).any())
         horizon = c.junction_lookahead_s if near_junction else min(c.lookahead_s, c.junction_lookahead_s)
-        brake = self._hazard(scene, xy, yaw, s, max(v_target, 0.0), horizon)
+        brake = self._hazard(scene, xy, yaw, s, max(v_target, 0.0), horizon, _lane_change(xy, yaw, v))
         speed = 0.0 if brake else v_target
         aim = _interp_route(xy, yaw, s, np.array([max(v * c.aim_time_s, 2.0)]))[0]
         yaw_t = (aim[2] + math.pi) % (2 * math.pi) - math.pi
