@@ -134,10 +134,27 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         _plot(rows, png_path)
         meta.update(epochs_done=epoch, wall_s=row["wall_s"], final=row)
         checkpoint.save(out, model, meta)
+        write_model_card(out.with_suffix(".md"), meta)
         if progress:
             tqdm.write(f"epoch {epoch}: " + " ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
     return meta
 
 
-def write_json(path: Path, obj: Any) -> None:
-    Path(path).write_text(json.dumps(obj, indent=1))
+def write_model_card(path: Path, meta: dict[str, Any]) -> None:
+    """A markdown card beside the checkpoint: how it was made and how well it does."""
+    f, d = meta["final"], meta["data"]
+    manifest = Path(d["dir"]) / "manifest.json"
+    collect = json.loads(manifest.read_text()).get("command", "?") if manifest.is_file() else "?"
+    lines = [
+        f"# {meta['preset']} / {meta['variant']} forecasting checkpoint", "",
+        f"- collect: `{collect}` (manifest sha256 `{d['manifest_sha256'][:16]}`)",
+        f"- train: `{meta.get('command', '?')}`",
+        f"- git commit: `{meta['git_commit']}`; {meta['params']:,} parameters",
+        f"- samples: {d['train_samples']} train, {d['val_samples']} val; epochs {meta['epochs_done']}; "
+        f"wall time {meta['wall_s'] / 60:.1f} min; seed {meta['train']['seed']}", "",
+        "| val metric (first val batches, m) | value |", "|---|---|",
+        *(f"| {k} | {f[k]:.3f} |" for k in ("val_loss", "minADE", "minFDE", "ADE_ml", "FDE_ml", "mode_acc",
+                                             "ego_minADE", "ego_minFDE")),
+        "", "Full validation split vs constant velocity: `p2dbm forecast-eval --checkpoint THIS --data DIR`.",
+    ]
+    Path(path).write_text("\n".join(lines) + "\n")
