@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -59,16 +60,18 @@ def _min_ade(model: P2DBM, b: dict) -> float:
 def test_tiny_batch_overfits():
     """minADE on one sample falls at least tenfold (the Gaussian NLL itself goes negative, so
     a ratio of losses means nothing). Plain Adam, no clipping: this tests capacity and
-    gradients, not the schedule."""
+    gradients (cosine decay, as in training, so the NLL's noise settles: ~30x here)."""
     torch.manual_seed(0)
     model, b = tiny().train(), {k: v[:1] for k, v in _batch((1,)).items()}
     before = _min_ade(model, b)
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / 400)))
     for _ in range(400):
         total, _ = loss(model(b), b["fut"], b["fut_mask"], b["veh_mask"])
         opt.zero_grad()
         total.backward()
         opt.step()
+        sched.step()
     after = _min_ade(model, b)
     assert after * 10 <= before, (before, after)
 
