@@ -119,7 +119,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
             sched.step()
-            tl, tn = tl + float(l), tn + 1
+            tl, tn = tl + float(l.detach()), tn + 1
             bar.set_postfix(loss=f"{tl / tn:.3f}")
         train_s = time.time() - te
         row = {"epoch": epoch, "train_loss": tl / max(tn, 1), "lr": sched.get_last_lr()[0],
