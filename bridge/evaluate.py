@@ -30,6 +30,7 @@ class Job:
     out_dir: Path
     time_limit_s: float | None = None
     checkpoint: str | None = None
+    planner_kw: tuple[tuple[str, object], ...] = ()
 
     @property
     def path(self) -> Path:
@@ -43,7 +44,8 @@ def run_job(job: Job) -> dict:
 
     planner = None
     if job.planner != SUMO_PLANNER:
-        planner = planners.make(job.planner, **({"checkpoint": job.checkpoint} if job.checkpoint else {}))
+        kw = dict(job.planner_kw, **({"checkpoint": job.checkpoint} if job.checkpoint else {}))
+        planner = planners.make(job.planner, **kw)
     cfg = EpisodeConfig(scenario=job.scenario, seed=job.seed, planner=job.planner, time_limit_s=job.time_limit_s)
     try:
         result = run_episode(cfg, planner)

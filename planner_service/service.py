@@ -52,12 +52,13 @@ class PlannerService:
 
     def __init__(self, planner: str, name: str | None = None, namespace: str = wire.DEFAULT_NAMESPACE,
                  checkpoint: str | None = None, workers: int = 2, max_runs: int = 64,
+                 planner_kw: dict[str, Any] | None = None,
                  queue_size: int = 64, instance: str | None = None):
         self.planner_name = planner
         self.name = wire.check_chunk(name or planner, "planner name")
         self.namespace = wire.check_namespace(namespace)
         self.instance = wire.check_chunk(instance or uuid.uuid4().hex[:8], "instance")
-        self.kwargs: dict[str, Any] = {"checkpoint": checkpoint} if checkpoint else {}
+        self.kwargs: dict[str, Any] = dict(planner_kw or {}, **({"checkpoint": checkpoint} if checkpoint else {}))
         self.checkpoint = checkpoint
         self.workers, self.max_runs = max(1, workers), max_runs
         self.plan_key = wire.plan_key(self.namespace, self.name, self.instance)

@@ -17,6 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="output folder")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="override every scenario's time limit")
     p.add_argument("--checkpoint", default=None, help="checkpoint for learned planners")
+    p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
+                   help="planner option, repeatable (e.g. replan_every=5 samples=4 threads=1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -43,7 +45,11 @@ def main(args: argparse.Namespace) -> int:
         seeds = parse_seeds(args.seeds)
     except ValueError as e:
         raise UserError(str(e)) from None
-    jobs = [Job(p, s, seed, args.out, args.time_limit, args.checkpoint) for p in names for s in scen for seed in seeds]
+    try:
+        kw = tuple(sorted(planners.parse_kwargs(args.planner_kw).items()))
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    jobs = [Job(p, s, seed, args.out, args.time_limit, args.checkpoint, kw) for p in names for s in scen for seed in seeds]
     args.out.mkdir(parents=True, exist_ok=True)
     results = run_grid(jobs, args.workers, progress=not args.no_progress)
     csv_path, md_path = write_results(results, args.out)

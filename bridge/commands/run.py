@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--render", type=Path, default=None, metavar="FILE.gif", help="draw a top-down animated GIF")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="override the scenario's time limit (smoke tests)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint for a learned planner (--inproc)")
+    p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
+                   help="planner option with --inproc, repeatable (e.g. replan_every=5)")
     byo = p.add_argument_group("bring your own network")
     byo.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
     byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
@@ -71,11 +73,12 @@ def open_planner(args: argparse.Namespace):
     if args.inproc:
         from planner_service import planners  # noqa: PLC0415
 
-        kw = {"checkpoint": args.checkpoint} if args.checkpoint else {}
         try:
-            yield planners.make(args.planner, **kw)
+            kw = dict(planners.parse_kwargs(args.planner_kw), **({"checkpoint": args.checkpoint} if args.checkpoint else {}))
+            planner = planners.make(args.planner, **kw)
         except (ValueError, FileNotFoundError) as e:
             raise UserError(str(e)) from None
+        yield planner
         return
     open_remote = _client_fn("open_remote_planner")
     if open_remote is None:

@@ -14,6 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", default=None, help="name to serve it under (default: the planner's name)")
     parser.add_argument("--instance", default=None, help="instance id (default: random)")
     parser.add_argument("--checkpoint", default=None, metavar="PATH", help="model checkpoint, for learned planners")
+    parser.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
+                        help="planner option, repeatable (e.g. replan_every=5 samples=4)")
     parser.add_argument("--workers", type=int, default=2, help="worker threads (default 2)")
     transport.add_arguments(parser)
 
@@ -31,9 +33,12 @@ def main(args: argparse.Namespace) -> int:
 
     if args.checkpoint and not os.path.isfile(args.checkpoint):
         raise UserError(f"checkpoint {args.checkpoint!r} not found")
+    from planner_service.planners import parse_kwargs
+
     try:
         service = PlannerService(args.planner, name=args.name, namespace=args.namespace,
-                                 checkpoint=args.checkpoint, workers=args.workers, instance=args.instance)
+                                 checkpoint=args.checkpoint, workers=args.workers, instance=args.instance,
+                                 planner_kw=parse_kwargs(args.planner_kw))
     except ValueError as e:
         raise UserError(str(e)) from None
     signal.signal(signal.SIGTERM, _raise_interrupt)

@@ -39,9 +39,35 @@ def names() -> list[str]:
     return sorted(_FACTORIES)
 
 
+def parse_kwargs(pairs: list[str] | None) -> dict[str, Any]:
+    """['replan_every=5', 'samples=4', 'closed_loop=false'] -> {...}: ints, floats and
+    true/false become numbers and bools, anything else stays a string."""
+    out: dict[str, Any] = {}
+    for pair in pairs or []:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"planner option {pair!r}: expected KEY=VALUE")
+        low = raw.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+            continue
+        for cast in (int, float):
+            try:
+                out[key] = cast(raw)
+                break
+            except ValueError:
+                continue
+        else:
+            out[key] = raw
+    return out
+
+
 def make(name: str, **kwargs: Any) -> Planner:
     """Build planner `name`; ValueError with the valid names if unknown."""
     _load_providers()
     if name not in _FACTORIES:
         raise ValueError(f"unknown planner {name!r}; valid: {', '.join(sorted(_FACTORIES) + sorted(BRIDGE_SIDE))}")
-    return _FACTORIES[name](**kwargs)
+    try:
+        return _FACTORIES[name](**kwargs)
+    except TypeError as e:  # an option the planner does not take
+        raise ValueError(f"planner {name!r}: {e}") from None
