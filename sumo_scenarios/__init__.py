@@ -122,6 +122,16 @@ def names() -> list[str]:
     return sorted(p.parent.name for p in ROOT.glob("*/scenario.toml"))
 
 
+def select(spec: str) -> list[str]:
+    """'all' or 'a,b' -> scenario names; ValueError naming the unknown ones and the valid ones."""
+    valid = names()
+    chosen = valid if spec == "all" else [s.strip() for s in spec.split(",") if s.strip()]
+    bad = [s for s in chosen if s not in valid]
+    if bad or not chosen:
+        raise ValueError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(valid)}")
+    return chosen
+
+
 def _pair(v) -> tuple[float, float]:
     return tuple(float(x) for x in v)  # type: ignore[return-value]
 

@@ -31,11 +31,10 @@ def main(args: argparse.Namespace) -> int:
     spec = args.seeds.rstrip("-").split("-")[0]
     if not spec.isdigit() or int(spec) < MIN_TRAIN_SEED:
         raise UserError(f"--seeds must start at an integer >= {MIN_TRAIN_SEED} (0-19 are the benchmark), got {args.seeds!r}")
-    all_s = sumo_scenarios.names()
-    scen = all_s if args.scenarios == "all" else [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    bad = [s for s in scen if s not in all_s]
-    if bad or not scen:
-        raise UserError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(all_s)}")
+    try:
+        scen = sumo_scenarios.select(args.scenarios)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if args.samples < 1:
         raise UserError("--samples must be >= 1")
     val = args.val_samples if args.val_samples is not None else max(1, args.samples // 10)

@@ -36,11 +36,10 @@ def main(args: argparse.Namespace) -> int:
     bad = [n for n in names if n not in valid]
     if bad or not names:
         raise UserError(f"unknown planner(s) {', '.join(bad) or '(none)'}; valid: {', '.join(sorted(valid))}")
-    all_s = sumo_scenarios.names()
-    scen = all_s if args.scenarios == "all" else [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    bad = [s for s in scen if s not in all_s]
-    if bad or not scen:
-        raise UserError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(all_s)}")
+    try:
+        scen = sumo_scenarios.select(args.scenarios)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     try:
         seeds = parse_seeds(args.seeds)
     except ValueError as e:
