@@ -121,8 +121,11 @@ class P2DBMPlanner(Planner):
         c, s = math.cos(eyaw), math.sin(eyaw)
         dx, dy = wx - ex, wy - ey
         yaw = (wyaw - eyaw + math.pi) % (2 * math.pi) - math.pi
+        # the rest of the held plan, in the current ego frame
+        px, py = held.world_xy[1:, 0] - ex, held.world_xy[1:, 1] - ey
+        plan = np.stack([c * px + s * py, -s * px + c * py, held.world_yaw[1:] - eyaw, held.speed[1:]], 1)
         return Target(scene.run_id, scene.seq, c * dx + s * dy, -s * dx + c * dy, float(yaw), max(float(v), 0.0),
-                      mode=held.target.mode, mode_values=held.values, plan=held.target.plan,
+                      mode=held.target.mode, mode_values=held.values, plan=plan.astype(np.float32),
                       compute_ms=(time.perf_counter() - t0) * 1e3)
 
     def _search(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
