@@ -1,16 +1,16 @@
-"""`p2dbm bench transport`: the benchmarks of benchmarks/ (a source checkout), printed, not asserted."""
+"""`p2dbm bench transport|planner`: the benchmarks of benchmarks/ (a source checkout), printed, not asserted."""
 from __future__ import annotations
 
 import argparse
 import importlib.util
 from pathlib import Path
 
-BENCHES = {"transport": "bench_transport.py"}
+BENCHES = {"transport": "bench_transport.py", "planner": "bench_planner.py"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bench", choices=sorted(BENCHES), help="which benchmark")
-    parser.add_argument("--n", type=int, default=2000, help="timed calls per measurement (default 2000)")
+    parser.add_argument("--n", type=int, default=None, help="timed calls per measurement (default: the benchmark's own)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -23,4 +23,4 @@ def main(args: argparse.Namespace) -> int:
     spec = importlib.util.spec_from_file_location(f"benchmarks_{args.bench}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module.main(["--n", str(args.n), *(["--json"] if args.json else [])])
+    return module.main([*(["--n", str(args.n)] if args.n else []), *(["--json"] if args.json else [])])
