@@ -22,6 +22,10 @@ class RewardConfig:
     speed: float = 1.0
     discount: float = 0.95
     lane_norm_m: float = 2.0  # reference: a fixed 2 m (0.5 x a 4 m lane)
+    offroad_margin_m: float = 0.5
+    """Our addition (not in the paper): a rollout whose ego centre is this far outside every
+    lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
+    did not, and a short-trained model proposes some corner-cutting ego modes)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.discount <= 1:
@@ -72,13 +76,32 @@ def lane_deviation_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.
     return u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
 
 
+def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
+    """How far [B] the ego centre lies outside the lane of its nearest road point (<= 0 on the
+    lane). road [R, 4] = x_m, y_m, yaw_rad, lane_width_m (fixed over the replan); 0 if R = 0.
+    The lateral offset is measured across the point's heading (points are 4 m apart)."""
+    if road.shape[0] == 0:
+        return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
+    d = torch.cdist(ego_xy_m, road[:, :2])  # [B, R]
+    near = d.topk(min(4, road.shape[0]), dim=-1, largest=False).indices  # [B, 4]
+    p = road[near]  # [B, 4, 4]
+    w = ego_xy_m[:, None] - p[..., :2]
+    lat = (-torch.sin(p[..., 2]) * w[..., 0] + torch.cos(p[..., 2]) * w[..., 1]).abs()
+    along = (torch.cos(p[..., 2]) * w[..., 0] + torch.sin(p[..., 2]) * w[..., 1]).abs()
+    outside = lat - p[..., 3] / 2 + (along - 2.5).clamp_min(0.0)  # beyond the sample's stretch
+    return outside.min(-1).values
+
+
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
-                cfg: RewardConfig) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
-    """Reward of a new state. -> (reward [B] without the collision term, collided [B], terms)."""
+                cfg: RewardConfig, road: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """Reward of a new state. -> (reward [B] without the collision term, collided [B] (a
+    collision, or off the road when `road` [R, 4] is given), terms)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
     hit = boxes_overlap(boxes[:, :1], boxes[:, 1:]) & vmask[:, 1:]
     collided = hit.any(-1)
+    if road is not None:
+        collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
     v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
     r_speed = 1.0 - (v - v_lim).abs() / v_lim

@@ -40,3 +40,12 @@ def test_lane_deviation_and_rewards():
     assert coll.tolist() == [True, False]
     assert torch.allclose(terms["speed"], torch.ones(2))
     assert torch.allclose(r, torch.full((2,), 1.0 + 0.1 * 1.0))
+
+
+def test_offroad_distance():
+    from planner_service.world_model import offroad_m
+
+    road = torch.tensor([[float(x), 0.0, 0.0, 3.5] for x in range(0, 40, 4)])
+    ego = torch.tensor([[10.0, 1.0], [10.0, 3.0], [10.0, -6.0]])
+    out = offroad_m(ego, road)
+    assert out[0] < 0 and abs(out[1] - 1.25) < 1e-5 and abs(out[2] - 4.25) < 1e-5

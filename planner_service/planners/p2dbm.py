@@ -7,7 +7,8 @@ Every replan, as a visible pipeline:
      between ego modes is not blurred by different draws: reference 8.11),
   3. simulate: all K*N rollouts advance together, T steps of 0.5 s; every step is one batched
      forward pass whose first predicted step of each vehicle's mode is written back,
-  4. score: discounted reward (collision, lane, speed) on every new state,
+  4. score: discounted reward (collision, lane, speed; leaving the road counts as a collision,
+     our addition) on every new state,
   5. select: the ego mode with the best mean return; its first waypoint is the Target.
 The t = 0 pass is shared by all rollouts and the static context is projected once per replan
 (DESIGN "Where the cost is"). torch is imported only when a planner is built.
@@ -152,6 +153,7 @@ class P2DBMPlanner(Planner):
             veh = f["veh"].expand(B, -1, -1).clone()
             route = scene.route[scene.route_mask, :2].astype(np.float32)
             route_xy = torch.as_tensor(route)
+            road = torch.as_tensor(scene.road[scene.road_mask][:, :4].astype(np.float32))
             peds = self._pedestrians(scene)
             ret = torch.zeros(B)
             done = torch.zeros(B, dtype=torch.bool)
@@ -169,7 +171,7 @@ class P2DBMPlanner(Planner):
                     delta = _relative_step(fixed[:, :, t - 1], fixed[:, :, t])
                 delta = delta * vmask[..., None]
                 veh = advance(veh, delta)
-                r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc)  # 4. score
+                r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)  # 4. score
                 if peds is not None:
                     coll = coll | self._hits_pedestrian(veh, peds, (t + 1) * self.step_s, scale)
                 new = coll & ~done
