@@ -14,13 +14,7 @@ from planner_service.model.loss import loss
 from planner_service.model.network import P2DBM, count_parameters
 from tests.synthetic import make_episode
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: small ops are faster and the suite does not fight other jobs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 TINY = ModelConfig(dim=32, heads=4, enc_layers=2, dec_layers=2, modes=4, posterior_layers=1, dropout=0.0)

@@ -20,13 +20,7 @@ from tests.synthetic import make_episode, write_collection
 from tests.test_model import tiny
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: small ops are faster and the suite does not fight other jobs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _batch(seeds=(1, 2), n_scenes=10) -> dict:
