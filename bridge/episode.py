@@ -140,11 +140,11 @@ def _loop(cfg, scen, planner, hooks, world: SumoWorld, roadmap: RoadMap, route, 
             ego = EgoState(x, y, yaw, v)
         rows = np.stack([veh.x, veh.y, veh.yaw, veh.speed, veh.length, veh.width, veh.speed_limit], 1)
         rows[0, :6] = (ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, p.length_m, p.width_m)
+        peds = world.pedestrians_near(ego.x_m, ego.y_m, 50.0)
         if seq > 0:
             hits = world.ego_collisions()
             boxes = rows[1:, [0, 1, 2, 4, 5]]
             hits += [veh.ids[1 + i] for i in ego_hits(rows[0, [0, 1, 2, 4, 5]], boxes)]
-            peds = world.pedestrians_near(ego.x_m, ego.y_m, 10.0)
             hits += [f"pedestrian{i}" for i in ego_hits(rows[0, [0, 1, 2, 4, 5]], peds[:, [0, 1, 2, 4, 5]])]
             gd = goal_distance(ego.x_m, ego.y_m, scen.goal_xy_m)
             min_goal = min(min_goal, gd)
@@ -153,7 +153,6 @@ def _loop(cfg, scen, planner, hooks, world: SumoWorld, roadmap: RoadMap, route, 
                 detail = tracker.detail
                 break
         progress = route.project(ego.x_m, ego.y_m, progress)
-        peds = world.pedestrians_near(ego.x_m, ego.y_m, 50.0)
         lights = _light_rows(world, roadmap)
         raw = RawState(t_s=t, veh_ids=veh.ids, veh=rows, pedestrians=peds, light_states=lights)
         scene = build_scene(run_id, seq, raw, roadmap, route, progress, scen.goal_xy_m, ids, scen.name, cfg.seed, dt)

@@ -104,10 +104,16 @@ class RoadMap:
 
 
 @functools.lru_cache(maxsize=16)
-def _load_cached(net_file: str) -> RoadMap:
+def read_net(net_file: str):
+    """The sumolib network (internal lanes included), read once per process and file."""
     import sumolib  # noqa: PLC0415 (static geometry only; never libsumo here)
 
-    net = sumolib.net.readNet(net_file, withInternal=True)
+    return sumolib.net.readNet(net_file, withInternal=True)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(net_file: str) -> RoadMap:
+    net = read_net(net_file)
     flags = _lane_change_flags(Path(net_file))
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("xy", "yaw", "width", "speed", "junction", "left", "right", "lane")}
     lane_ids: list[str] = []
@@ -202,9 +208,7 @@ def route_polyline(net_file: Path, edges: tuple[str, ...], depart_lane: int, dep
     """Lane-level centreline along `edges`: lanes are chosen backwards from the last edge so
     that every step follows a real connection; the first edge starts on `depart_lane` and
     blends over to the chosen lane. Ends `extend_m` past the point nearest `goal_xy`."""
-    import sumolib  # noqa: PLC0415
-
-    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    net = read_net(str(Path(net_file).resolve()))
     E = [net.getEdge(e) for e in edges]
     # choose lanes backwards
     lanes = [None] * len(E)
