@@ -1,7 +1,6 @@
 """Training: overfitting a tiny batch, every variant, checkpoints, the CLI, the IL planner."""
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import subprocess
@@ -11,8 +10,8 @@ import pytest
 import torch
 
 from planner_service.model import checkpoint
-from planner_service.model.config import FeatureConfig, TrainConfig, preset
-from planner_service.model.features import featurize, to_tensors
+from planner_service.model.config import FeatureConfig
+from planner_service.model.features import to_tensors
 from planner_service.model.loss import loss, metric_sums
 from planner_service.model.network import P2DBM, decay_groups
 from planner_service.data.episodes import episode_samples
