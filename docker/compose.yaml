@@ -2,8 +2,6 @@
 #   docker compose -f docker/compose.yaml up --build --abort-on-container-exit bridge
 # Bridge and planner are Zenoh clients of the router (the multi-machine topology: put them on
 # any hosts that reach router:7447). The episode result lands in ./runs/.
-name: p2dbm
-
 services:
   router:
     image: eclipse/zenoh:1.10.2

@@ -63,9 +63,15 @@ def test_compose_services_images_and_commands():
     assert run.namespace == serve.namespace
 
 
-@pytest.mark.skipif(subprocess.run(["docker", "compose", "version"], capture_output=True).returncode != 0
-                    if shutil.which("docker") else True, reason="no `docker compose` here")
+def _compose_cli() -> list[str] | None:
+    """`docker compose` (v2 plugin) or Debian's `docker-compose` (v1): both validate without an engine."""
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
+        return ["docker", "compose"]
+    return ["docker-compose"] if shutil.which("docker-compose") else None
+
+
+@pytest.mark.skipif(_compose_cli() is None, reason="neither `docker compose` nor `docker-compose` here")
 def test_docker_compose_config():
-    out = subprocess.run(["docker", "compose", "-f", str(DOCKER / "compose.yaml"), "config", "--quiet"],
+    out = subprocess.run([*_compose_cli(), "-f", str(DOCKER / "compose.yaml"), "config", "--quiet"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
