@@ -4,7 +4,7 @@
 # replans; p2dbm uses N = 4 samples per ego mode (the paper: 8) so that it fits this CPU.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-p2dbm eval --planners p2dbm --scenarios all --seeds 0-4 --workers 2 --inproc --out results/planners/p2dbm \
+p2dbm eval --planners p2dbm --scenarios all --seeds 0-9 --workers 2 --inproc --out results/planners/p2dbm \
   --planner-kw replan_every=5 --planner-kw samples=4 --planner-kw threads=1 --no-progress
 p2dbm eval --planners il --scenarios all --seeds 0-19 --workers 2 --inproc --out results/planners/il \
   --planner-kw threads=1 --no-progress
