@@ -10,7 +10,7 @@ import csv
 import json
 import multiprocessing as mp
 from collections import Counter, defaultdict
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,8 +50,7 @@ def run_job(job: Job) -> dict:
     try:
         result = run_episode(cfg, planner)
     except SumoError as e:
-        result = {"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "error",
-                  "detail": str(e), "sim_time_s": 0.0, "distance_m": 0.0, "mean_speed_mps": 0.0, "wall": {}}
+        return _write_episode_error(job, str(e))
     write_episode(result, job.path.parent)
     return result
 
@@ -85,39 +84,41 @@ def run_grid(jobs: list[Job], workers: int, progress: bool = True) -> list[dict]
                dynamic_ncols=True)
     tally: Counter[str] = Counter()
     ctx = mp.get_context("spawn")  # never fork: a parent may hold a Zenoh session
-    pending = list(todo)
-    while pending:
-        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
-            futs = {pool.submit(run_job, j): j for j in pending}
-            pending = []
-            try:
-                while futs:
-                    done, _ = wait(futs, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        job = futs.pop(f)
-                        r = f.result()
-                        tally[r["outcome"]] += 1
-                        bar.update(1)
-                        bar.set_postfix({k: tally[k] for k in ("success", "static", "crash") if tally[k]})
-            except BrokenProcessPool:
-                # a worker died (e.g. a SUMO segfault): record the episode that was running and go on
-                for f, job in futs.items():
-                    if f.done() and f.exception() is not None:
-                        _write_error(job, "worker process died")
-                        bar.update(1)
-                    elif not job.path.exists():
-                        pending.append(job)
-                pending = [j for j in pending if not j.path.exists()]
+
+    def finished(r: dict) -> None:
+        tally[r["outcome"]] += 1
+        bar.update(1)
+        bar.set_postfix({k: tally[k] for k in ("success", "static", "crash") if tally[k]})
+
+    broken = False
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
+        futs = [pool.submit(run_job, j) for j in todo]
+        try:
+            for f in as_completed(futs):
+                finished(f.result())
+        except BrokenProcessPool:
+            broken = True  # a worker died (e.g. a SUMO segfault); every unfinished future fails with it
+    if broken:
+        # which episode killed the pool is unknown: run the unfinished ones one by one, each in
+        # its own process, so that only the culprit is recorded as an error
+        for job in (j for j in todo if not j.path.exists()):
+            with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
+                try:
+                    finished(solo.submit(run_job, job).result())
+                except BrokenProcessPool:
+                    finished(_write_episode_error(job, "its worker process died (e.g. SUMO crashed)"))
     bar.close()
     return [json.loads(j.path.read_text()) for j in jobs if j.path.exists()]
 
 
-def _write_error(job: Job, detail: str) -> None:
+def _write_episode_error(job: Job, detail: str) -> dict:
+    """An episode that could not run (SUMO refused it, or its worker kept dying): outcome error."""
     from bridge.episode import write_episode  # noqa: PLC0415
 
-    write_episode({"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "error",
-                   "detail": detail, "sim_time_s": 0.0, "distance_m": 0.0, "mean_speed_mps": 0.0, "wall": {}},
-                  job.path.parent)
+    result = {"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "error",
+              "detail": detail, "sim_time_s": 0.0, "distance_m": 0.0, "mean_speed_mps": 0.0, "wall": {}}
+    write_episode(result, job.path.parent)
+    return result
 
 
 def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:

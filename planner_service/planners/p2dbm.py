@@ -25,9 +25,9 @@ import numpy as np
 
 from planner_service.planners import register
 from planner_service.planners.base import Planner
+from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.wire import Scene, Target
 
-CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 
 

@@ -1,0 +1,24 @@
+"""The grid runner survives a worker process that dies (as after a SUMO segfault): only the
+episode that killed it is recorded as an error, the others still run. Real processes."""
+import os
+
+import bridge.evaluate as ev
+
+
+def dying_job(job):  # runs in the spawned workers (imported from this module)
+    if job.seed == 1:
+        os._exit(1)
+    from bridge.episode import write_episode
+
+    r = {"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "success", "detail": "",
+         "sim_time_s": 1.0, "distance_m": 1.0, "mean_speed_mps": 1.0, "wall": {}}
+    write_episode(r, job.path.parent)
+    return r
+
+
+def test_dead_worker_marks_only_its_episode(tmp_path, monkeypatch):
+    monkeypatch.setattr(ev, "run_job", dying_job)
+    jobs = [ev.Job("autopilot", "onramp_yield", s, tmp_path) for s in range(4)]
+    res = ev.run_grid(jobs, 2, progress=False)
+    assert sorted((r["seed"], r["outcome"]) for r in res) == [(0, "success"), (1, "error"), (2, "success"), (3, "success")]
+    assert "worker process died" in next(r for r in res if r["seed"] == 1)["detail"]
