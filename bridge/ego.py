@@ -32,12 +32,22 @@ class EgoParams:
     steer_ki: float = 0.0
     steer_kd: float = 0.1
     min_lookahead_m: float = 3.0
+    # Plan tracking (issue 7 of the study: a P gain on a speed 0.5 s ahead reaches only 60-70 %
+    # of a planned acceleration, so a plan that brakes is replanned before the braking happens).
+    # With a target that carries a plan, the acceleration is the one that reaches the target
+    # speed in `plan_lookahead_s` (the Target contract: the waypoint is ~0.5 s ahead): exactly
+    # the plan's own acceleration when the ego is on its profile. Targets without a plan
+    # (autopilot, data policy) keep the PID.
+    accel_feedforward: bool = True
+    plan_lookahead_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.rear_axle_to_centre_m < self.length_m:
             raise ValueError("rear_axle_to_centre_m must lie inside the car")
         if min(self.max_accel_mps2, self.max_brake_mps2, self.max_steer_rad, self.wheelbase_m) <= 0:
             raise ValueError("limits and wheelbase must be positive")
+        if self.plan_lookahead_s <= 0:
+            raise ValueError("plan_lookahead_s must be positive")
 
 
 @dataclass
@@ -73,7 +83,9 @@ class PIDStage:
     """Turns a target (waypoint x, y, yaw in the ego frame + target speed) into (accel, steer).
 
     Steering: pure pursuit on the waypoint (pushed out to at least `min_lookahead_m`), plus a
-    PID on the remaining heading error. Speed: PID on (target - current) speed.
+    PID on the remaining heading error. Speed: PID on (target - current) speed, or, for a
+    target that carries a plan (`has_plan`) with `accel_feedforward`, the plan's acceleration
+    (target - current) / plan_lookahead_s.
     """
 
     params: EgoParams = field(default_factory=EgoParams)
@@ -85,14 +97,18 @@ class PIDStage:
     def reset(self) -> None:
         self._speed_int, self._speed_prev, self._head_int, self._head_prev = 0.0, None, 0.0, None
 
-    def control(self, state: EgoState, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, dt_s: float) -> tuple[float, float]:
+    def control(self, state: EgoState, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, dt_s: float,
+                has_plan: bool = False) -> tuple[float, float]:
         p = self.params
         # speed loop
         err = float(speed_mps) - state.speed_mps
         self._speed_int = float(np.clip(self._speed_int + err * dt_s, -5.0, 5.0))
         d = 0.0 if self._speed_prev is None else (err - self._speed_prev) / dt_s
         self._speed_prev = err
-        accel = p.speed_kp * err + p.speed_ki * self._speed_int + p.speed_kd * d
+        if has_plan and p.accel_feedforward:
+            accel = err / p.plan_lookahead_s
+        else:
+            accel = p.speed_kp * err + p.speed_ki * self._speed_int + p.speed_kd * d
         if speed_mps <= 0.05 and state.speed_mps < 0.5:
             accel = -p.max_brake_mps2  # hold still
         # steering: pure pursuit towards the waypoint seen from the rear axle

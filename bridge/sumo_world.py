@@ -40,6 +40,18 @@ def _libsumo():
     return libsumo
 
 
+DEFAULT_SPEED_LIMIT_MPS = 13.89  # 50 km/h: a vehicle that never reported a valid limit
+
+
+def sanitize_speed_limit(last: dict[str, float], vid: str, allowed_mps: float) -> float:
+    """A valid limit (> 0 and finite) is remembered in `last` and returned; an invalid one
+    (SUMO's INVALID_DOUBLE off the lanes) is replaced by the vehicle's last valid limit."""
+    if math.isfinite(allowed_mps) and allowed_mps > 0:
+        last[vid] = allowed_mps
+        return allowed_mps
+    return last.get(vid, DEFAULT_SPEED_LIMIT_MPS)
+
+
 def nav_deg_to_yaw(angle_deg: float) -> float:
     return math.radians(90.0 - angle_deg)
 
@@ -54,6 +66,7 @@ class SumoWorld:
         except Exception as e:  # libsumo raises FatalTraCIError / TraCIException with SUMO's text
             raise SumoError(f"SUMO did not start: {e}") from None
         self._vars = None
+        self._limits: dict[str, float] = {}  # last valid speed limit per vehicle
         self.dt_s = float(self.ls.simulation.getDeltaT())
 
     # ---- time ----
@@ -139,8 +152,14 @@ class SumoWorld:
             out["speed"][i] = r[tc.VAR_SPEED]
             out["length"][i] = length
             out["width"][i] = r[tc.VAR_WIDTH]
-            out["speed_limit"][i] = r[tc.VAR_ALLOWED_SPEED]
+            out["speed_limit"][i] = self._speed_limit(vid, r[tc.VAR_ALLOWED_SPEED])
         return VehicleState(ids=ids, **out)
+
+    def _speed_limit(self, vid: str, allowed_mps: float) -> float:
+        """SUMO reports -1073741824 (INVALID_DOUBLE) for a vehicle placed off every lane (our ego
+        after moveToXY beside the road): keep its last valid limit instead, so the planner never
+        sees a negative limit (it collapsed every ego mode into one)."""
+        return sanitize_speed_limit(self._limits, vid, allowed_mps)
 
     def _get(self, vid: str, var: int):
         tc, v = self.ls.constants, self.ls.vehicle

@@ -61,3 +61,27 @@ def test_bicycle_turns_left_with_positive_steer():
 def test_params_validation():
     with pytest.raises(ValueError):
         EgoParams(rear_axle_to_centre_m=5.0)
+
+
+@pytest.mark.parametrize("accel_mps2", [-6.0, -3.0, 2.0])
+def test_plan_feedforward_tracks_a_speed_profile(accel_mps2):
+    """A planner replans every tick a constant-acceleration plan whose speed 0.5 s ahead is the
+    target: with feed-forward the ego follows the profile within 0.15 m/s; the bare PID (the
+    study's 60-70 % of the planned acceleration) lags several times more."""
+    v0, seconds = 14.0, 2.0
+
+    def profile(t):
+        return max(v0 + accel_mps2 * t, 0.0)
+
+    errors = {}
+    for ff in (True, False):
+        p = EgoParams(accel_feedforward=ff)
+        pid, s, worst = PIDStage(p), EgoState(0, 0, 0, v0), 0.0
+        for i in range(int(seconds / DT)):
+            t = i * DT
+            a, d = pid.control(s, 7.0, 0.0, 0.0, profile(t + 0.5), DT, has_plan=True)
+            s = step_bicycle(s, a, d, DT, p)
+            worst = max(worst, abs(s.speed_mps - profile(t + DT)))
+        errors[ff] = worst
+    assert errors[True] < 0.15
+    assert errors[False] > 3 * errors[True]
