@@ -3,6 +3,11 @@
 All rollouts advance together; state tensors are in the featurizer's frame and units (the
 ego frame of the planned scene, distances and speeds / scale_m) unless a name says _m.
   veh [B, A, 7]: x, y, yaw, speed, length, width, speed_limit
+  delta [B, A, 4]: one 0.5 s step (dx, dy, dyaw, dspeed) in each vehicle's own current frame
+
+How the others move during a rollout is one step function (`OTHERS_STEPS`): `reactive` (the
+paper: one model pass per step on the rolled-out scene), `open_loop` (each vehicle replays its
+t = 0 forecast; the open-loop baseline) or `constant_velocity` (an ablation).
 """
 from __future__ import annotations
 
@@ -22,6 +27,10 @@ class RewardConfig:
     speed: float = 1.0
     discount: float = 0.95
     lane_norm_m: float = 2.0  # reference: a fixed 2 m (0.5 x a 4 m lane)
+    progress: float = 0.0
+    """Ours (0 = the paper): weight of the progress along the route per step, as a fraction of
+    driving at the speed limit along it, so that a mode that leaves the route cannot win by
+    looking fast."""
     offroad_margin_m: float = 0.5
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
     lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
@@ -108,3 +117,45 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     r_lane = 1.0 - lane_deviation_m(m[:, 0, :2], route_xy_m).abs() / cfg.lane_norm_m
     reward = cfg.speed * r_speed + cfg.lane * r_lane
     return reward, collided, {"speed": r_speed, "lane": r_lane}
+
+
+def replay_step(prev: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
+    """Open loop: the step from pose prev to pose nxt (both [..., 4] in the vehicle's t0 frame)
+    expressed in prev's frame, so that `advance` replays a fixed future exactly."""
+    c, s = torch.cos(prev[..., 2]), torch.sin(prev[..., 2])
+    dx, dy = nxt[..., 0] - prev[..., 0], nxt[..., 1] - prev[..., 1]
+    return torch.stack([c * dx + s * dy, -s * dx + c * dy, nxt[..., 2] - prev[..., 2], nxt[..., 3] - prev[..., 3]], -1)
+
+
+def constant_velocity_step(veh: torch.Tensor, step_s: float) -> torch.Tensor:
+    """Every vehicle straight ahead at its current speed for step_s -> delta [B, A, 4]."""
+    d = torch.zeros(*veh.shape[:-1], 4, dtype=veh.dtype, device=veh.device)
+    d[..., 0] = veh[..., 3] * step_s
+    return d
+
+
+def pedestrian_hits(ego: torch.Tensor, peds_m: torch.Tensor | None, t_s: float, scale: float) -> torch.Tensor:
+    """Pedestrians at constant velocity (reference 4.3) against the ego box at time t_s.
+    ego [B, 7] (scaled), peds_m [P, 6] = x, y, yaw, speed, length, width (metres) -> hit [B]."""
+    if peds_m is None or len(peds_m) == 0:
+        return torch.zeros(ego.shape[0], dtype=torch.bool, device=ego.device)
+    px = peds_m[:, 0] + peds_m[:, 3] * torch.cos(peds_m[:, 2]) * t_s
+    py = peds_m[:, 1] + peds_m[:, 3] * torch.sin(peds_m[:, 2]) * t_s
+    pb = torch.stack([px, py, peds_m[:, 2], peds_m[:, 4], peds_m[:, 5]], -1)  # [P, 5]
+    eb = torch.stack([ego[:, 0] * scale, ego[:, 1] * scale, ego[:, 2], ego[:, 4] * scale, ego[:, 5] * scale], -1)
+    return boxes_overlap(eb[:, None], pb[None]).any(-1)
+
+
+def route_progress_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.Tensor:
+    """Arc length [B] of the ego's projection on the route polyline route_xy_m [Q, 2] (0 if Q < 2)."""
+    if route_xy_m.shape[0] < 2:
+        return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
+    a, b = route_xy_m[:-1], route_xy_m[1:]
+    ab = b - a
+    L = ab.norm(dim=-1).clamp_min(1e-6)  # [Q-1]
+    s0 = torch.cat([torch.zeros(1, device=L.device), L.cumsum(0)[:-1]])
+    w = ego_xy_m[:, None] - a[None]  # [B, Q-1, 2]
+    u = ((w * ab).sum(-1) / (L * L)).clamp(0.0, 1.0)
+    foot = a + u[..., None] * ab
+    i = (ego_xy_m[:, None] - foot).norm(dim=-1).argmin(-1)  # [B]
+    return s0[i] + u.gather(1, i[:, None])[:, 0] * L[i]

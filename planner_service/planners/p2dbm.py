@@ -1,17 +1,22 @@
 """The P2DBM closed-loop planner (paper IV; reference 4): MPC over discrete ego behaviour modes.
 
-Every replan, as a visible pipeline:
-  1. forecast: one pass of the model on the scene -> K modes per vehicle and P(z | x0),
-  2. propose: for each of the K ego modes, N samples of the other vehicles' modes drawn from
-     P(z | x0) and held fixed (common random numbers across ego modes, so the comparison
-     between ego modes is not blurred by different draws: reference 8.11),
-  3. simulate: all K*N rollouts advance together, T steps of 0.5 s; every step is one batched
-     forward pass whose first predicted step of each vehicle's mode is written back,
-  4. score: discounted reward (collision, lane, speed; leaving the road counts as a collision,
-     our addition) on every new state,
-  5. select: the ego mode with the best mean return; its first waypoint is the Target.
-The t = 0 pass is shared by all rollouts and the static context is projected once per replan
-(DESIGN "Where the cost is"). torch is imported only when a planner is built.
+Every replan is five steps, the five calls of `P2DBMPlanner.search`:
+  1. forecast: one pass of the model on the scene -> K modes per vehicle and P(z | x0);
+     the static context (road, lights, stops, route) is projected once per replan;
+  2. propose: the ego candidates (the paper: the K learned ego modes; ours, optionally:
+     route-following speed profiles x lateral offsets) and, per sample, the other vehicles'
+     modes drawn from P(z | x0) and held fixed; the draws are shared by every ego candidate
+     (common random numbers: the comparison between candidates is not blurred by different
+     draws; reference 8.11);
+  3. simulate: all C*N rollouts advance together, T steps of 0.5 s; the others move by one
+     named step (`reactive`: one batched model pass whose first predicted step of each
+     vehicle's mode is written back, the t = 0 pass shared; `open_loop`: the t = 0 forecast
+     replayed; `constant_velocity`); a learned ego mode moves like the others, a proposal
+     replays its trajectory;
+  4. score: discounted reward (collision, lane, speed; leaving the road counts as a
+     collision, ours; optional progress along the route, ours) on every new state;
+  5. select: the candidate with the best mean return; its first waypoint is the Target.
+torch is imported only when a planner is built.
 """
 from __future__ import annotations
 
@@ -26,23 +31,73 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
+from planner_service.planners.route_proposals import ProposalConfig, route_proposals
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
+OTHERS = ("reactive", "open_loop", "constant_velocity")
 
 
 @dataclass(frozen=True)
 class P2DBMConfig:
-    samples: int = 8  # N samples per ego mode (reference 4.1)
+    samples: int = 8  # N samples per ego candidate (reference 4.1)
     plan_steps: int = 8  # T steps of 0.5 s (reference plan_T = 4 s)
     replan_every: int = 1  # ticks between replans (1 = every 0.1 s, as the reference)
-    closed_loop: bool = True  # False: the open-loop baseline (one forward pass, fixed futures)
+    others: str = "reactive"  # how the other vehicles move in a rollout (see OTHERS)
+    learned_modes: bool = True  # the model's K ego modes are candidates (the paper)
+    proposals: bool = False  # route-following proposals are candidates (ours)
+    accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
+    lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     threads: int = 0  # torch threads (0 = leave torch's default)
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
         if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1:
             raise ValueError("samples, plan_steps and replan_every must be >= 1")
+        if self.others not in OTHERS:
+            raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
+        if not (self.learned_modes or self.proposals):
+            raise ValueError("at least one candidate set: learned_modes or proposals")
+        # --planner-kw gives numbers or strings; tuples come from code
+        object.__setattr__(self, "accels_mps2", _floats(self.accels_mps2))
+        object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
+
+    @property
+    def proposal_config(self) -> ProposalConfig:
+        return ProposalConfig(self.accels_mps2, self.lateral_offsets_m)
+
+
+def _floats(v: Any) -> tuple[float, ...]:
+    if isinstance(v, (int, float)):
+        return (float(v),)
+    if isinstance(v, str):
+        return tuple(float(x) for x in v.replace(";", ",").split(",") if x.strip())
+    return tuple(float(x) for x in v)
+
+
+@dataclass
+class Forecast:
+    """Step 1. feats: the model's input (trimmed, batch of 1); ctx: the projected static
+    context; mean [A, K, H, 4] and probs [A, K] of the t = 0 pass (scaled units)."""
+
+    feats: dict
+    ctx: Any
+    mean: Any
+    probs: Any
+
+
+@dataclass
+class Candidates:
+    """Step 2. C ego candidates x N samples = B rollouts, candidate-major (b = c * N + n).
+    z [B, A]: every vehicle's mode (the ego's: its learned mode, or 0 for a proposal);
+    fixed [B, T, 4] (scaled ego frame) the proposal each rollout's ego replays, with
+    is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed)."""
+
+    z: Any
+    fixed: Any
+    is_fixed: Any
+    plans: np.ndarray
+    samples: int
 
 
 @dataclass
@@ -53,6 +108,120 @@ class _Held:
     speed: np.ndarray
     target: Target
     values: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
+
+
+# ---- the five steps ----
+def forecast(model: Any, scene: Scene) -> Forecast:
+    import torch
+
+    from planner_service.model.features import featurize, to_tensors
+
+    f = to_tensors(featurize([scene], model.fc))
+    ctx = model.encode_context(f)
+    pred0 = model(f, context=ctx)
+    return Forecast(f, ctx, pred0.mean[0], torch.softmax(pred0.logits[0], -1))
+
+
+def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: float, gen: Any) -> Candidates:
+    import torch
+
+    A, K, H = fc.mean.shape[:3]
+    N, T = cfg.samples, cfg.plan_steps
+    L = max(T, H)  # the length of the candidates' plans (the rollout uses the first T steps)
+    draws = torch.multinomial(fc.probs, N, replacement=True, generator=gen).T  # [N, A] others' modes
+    v0 = scene.ego_speed_mps
+    plans, ego_modes = [], []
+    if cfg.learned_modes:
+        ego = fc.mean[0].double().numpy()  # [K, H, 4] the ego's modes, scaled
+        plans.append(np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1))
+        ego_modes += list(range(K))
+    n_prop = 0
+    if cfg.proposals:
+        route = scene.route[scene.route_mask, :2]
+        limit = float(scene.vehicles[0, 6])
+        prop = route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)  # [P, L, 4] metres
+        n_prop = len(prop)
+        if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose
+            plans[0] = np.concatenate([plans[0], np.repeat(plans[0][:, -1:], L - H, 1)], 1)
+        plans.append(prop)
+        ego_modes += [0] * n_prop
+    C = len(ego_modes)
+    z = draws.repeat(C, 1)  # [B, A]
+    z[:, 0] = torch.as_tensor(ego_modes).repeat_interleave(N)
+    is_fixed = torch.zeros(C, dtype=torch.bool)
+    is_fixed[C - n_prop:] = n_prop > 0
+    fixed = torch.zeros(C, T, 4)
+    if n_prop:
+        pt = torch.as_tensor(plans[-1], dtype=torch.float32)
+        fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
+    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N)
+
+
+def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float) -> Any:
+    """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame)."""
+    import torch
+
+    from planner_service.world_model import advance, constant_velocity_step, replay_step
+
+    f = fc.feats
+    B, A = cand.z.shape
+    vmask = f["veh_mask"].expand(B, -1)
+    veh = f["veh"].expand(B, -1, -1).clone()
+    ai = torch.arange(A)[None].expand(B, A)
+    bi = torch.arange(B)[:, None]
+    future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
+    cv_step = step_s / model.fc.scale_m
+    out = []
+    for t in range(steps):
+        if t == 0:
+            delta = future[:, :, 0]  # the shared t = 0 pass
+        elif others == "reactive":
+            pred = model(dict(f, veh=veh, veh_mask=vmask), context=fc.ctx)
+            delta = pred.mean[bi, ai, cand.z, 0]
+        else:
+            delta = replay_step(future[:, :, t - 1], future[:, :, t])
+        if others == "constant_velocity":
+            delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
+        veh = advance(veh, delta * vmask[..., None])
+        veh[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
+        out.append(veh)
+    return torch.stack(out)
+
+
+def score(states: Any, vmask: Any, scene: Scene, scale: float, step_s: float, rc: Any) -> Any:
+    """-> discounted return [B] of every rollout; a collision (or leaving the road) costs
+    rc.collision once and ends the rollout's reward."""
+    import torch
+
+    from planner_service.world_model import pedestrian_hits, route_progress_m, step_reward
+
+    route_xy = torch.as_tensor(scene.route[scene.route_mask, :2].astype(np.float32))
+    road = torch.as_tensor(scene.road[scene.road_mask][:, :4].astype(np.float32))
+    peds = scene.pedestrians[scene.pedestrians_mask]
+    peds = torch.as_tensor(peds.astype(np.float32)) if len(peds) else None
+    T, B = states.shape[:2]
+    ret = torch.zeros(B)
+    done = torch.zeros(B, dtype=torch.bool)
+    s_prev = torch.zeros(B) + (route_progress_m(torch.zeros(1, 2), route_xy) if rc.progress else 0.0)
+    for t in range(T):
+        veh = states[t]
+        r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)
+        coll = coll | pedestrian_hits(veh[:, 0], peds, (t + 1) * step_s, scale)
+        if rc.progress:
+            s = route_progress_m(veh[:, 0, :2] * scale, route_xy)
+            v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
+            r = r + rc.progress * ((s - s_prev) / (v_lim * step_s)).clamp(-1.0, 1.0)
+            s_prev = s
+        new = coll & ~done
+        ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
+        done |= coll
+    return ret
+
+
+def select(returns: Any, samples: int) -> tuple[int, np.ndarray]:
+    """-> (the best candidate, values [C]: the mean return of every candidate over its samples)."""
+    values = returns.view(-1, samples).mean(1).numpy()
+    return int(np.argmax(values)), values
 
 
 class P2DBMPlanner(Planner):
@@ -90,15 +259,30 @@ class P2DBMPlanner(Planner):
                 "checkpoint": str(self.path), "checkpoint_sha256": self.sha256, "config": cfg,
                 "git_commit": self.meta.get("git_commit", "")}
 
+    def search(self, scene: Scene) -> tuple[int, np.ndarray, np.ndarray]:
+        """One replan: -> (the chosen candidate, values [C] (mean discounted return per ego
+        candidate), the candidates' ego trajectories [C, L, 4] (metres, ego frame: x, y, yaw,
+        speed; L = max(T, the model's horizon)))."""
+        cfg, scale, step_s = self.cfg, self.model.fc.scale_m, self.step_s
+        # replayed forecasts end at the model's horizon
+        steps = cfg.plan_steps if cfg.others == "reactive" else min(cfg.plan_steps, self.model.fc.horizon)
+        with self._torch.inference_mode():
+            fc = forecast(self.model, scene)  # 1.
+            cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
+            states = simulate(self.model, fc, cand, steps, cfg.others, step_s)  # 3.
+            vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
+            returns = score(states, vmask, scene, scale, step_s, self.reward)  # 4.
+            best, values = select(returns, cand.samples)  # 5.
+        return best, values, cand.plans
+
     # ---- the MPC ----
     def plan(self, scene: Scene) -> Target:
         t0 = time.perf_counter()
         held = self._held
         if held is not None and scene.seq - held.seq < self.cfg.replan_every and scene.seq > held.seq:
             return self._follow(held, scene, t0)
-        values, traj = self._search(scene)
-        k = int(np.argmax(values))
-        plan = traj[k]  # [H, 4] metres, ego frame: x, y, yaw, speed
+        k, values, traj = self.search(scene)
+        plan = traj[k]  # [T, 4] metres, ego frame: x, y, yaw, speed
         x, y, yaw, speed = (float(v) for v in plan[0])
         target = Target(scene.run_id, scene.seq, x, y, yaw, max(speed, 0.0), mode=k,
                         mode_values=values.astype(np.float32), plan=plan.astype(np.float32))
@@ -129,86 +313,6 @@ class P2DBMPlanner(Planner):
                       mode=held.target.mode, mode_values=held.values, plan=plan.astype(np.float32),
                       compute_ms=(time.perf_counter() - t0) * 1e3)
 
-    def _search(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-        """-> values [K] (mean discounted return per ego mode), ego trajectories [K, H, 4] (m)."""
-        torch = self._torch
-        from planner_service.model.features import featurize, to_tensors
-        from planner_service.world_model import advance, step_reward
-
-        fc, rc = self.model.fc, self.reward
-        scale = fc.scale_m
-        with torch.no_grad():
-            f = to_tensors(featurize([scene], fc))
-            ctx = self.model.encode_context(f)  # 3. road, lights, stops, route: projected once
-            pred0 = self.model(f, context=ctx)  # 1. forecast: the shared t = 0 pass
-            A, K = pred0.logits.shape[1:]
-            N = self.cfg.samples
-            B = K * N
-            # 2. propose: others' modes ~ P(z | x0), one draw per sample index shared by every ego mode
-            probs = pred0.logits[0].softmax(-1)  # [A, K]
-            draws = torch.multinomial(probs, N, replacement=True, generator=self._gen).T  # [N, A]
-            z = draws.repeat(K, 1)  # [B, A]
-            z[:, 0] = torch.arange(K).repeat_interleave(N)
-            vmask = f["veh_mask"].expand(B, -1)
-            veh = f["veh"].expand(B, -1, -1).clone()
-            route = scene.route[scene.route_mask, :2].astype(np.float32)
-            route_xy = torch.as_tensor(route)
-            road = torch.as_tensor(scene.road[scene.road_mask][:, :4].astype(np.float32))
-            peds = self._pedestrians(scene)
-            ret = torch.zeros(B)
-            done = torch.zeros(B, dtype=torch.bool)
-            bi, ai = torch.arange(B)[:, None], torch.arange(A)[None]
-            first = pred0.mean[0, :, :, 0]  # [A, K, 4]
-            delta = first[ai.expand(B, A), z]  # [B, A, 4]
-            fixed = pred0.mean[0][ai.expand(B, A), z]  # [B, A, H, 4] open-loop futures
-            steps = self.cfg.plan_steps if self.cfg.closed_loop else min(self.cfg.plan_steps, fc.horizon)
-            for t in range(steps):
-                if self.cfg.closed_loop and t > 0:  # 3. simulate: one batched pass, first step written back
-                    batch = dict(f, veh=veh, veh_mask=vmask)
-                    pred = self.model(batch, context=ctx)
-                    delta = pred.mean[bi, ai, z, 0]
-                elif not self.cfg.closed_loop and t > 0:
-                    delta = _relative_step(fixed[:, :, t - 1], fixed[:, :, t])
-                delta = delta * vmask[..., None]
-                veh = advance(veh, delta)
-                r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)  # 4. score
-                if peds is not None:
-                    coll = coll | self._hits_pedestrian(veh, peds, (t + 1) * self.step_s, scale)
-                new = coll & ~done
-                ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
-                done |= coll
-            values = ret.view(K, N).mean(1).numpy()
-            ego = pred0.mean[0, 0].double().numpy()  # [K, H, 4] in the ego frame, scaled
-        v0 = scene.ego_speed_mps
-        traj = np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1)
-        return values, traj
-
-    def _pedestrians(self, scene: Scene):
-        p = scene.pedestrians[scene.pedestrians_mask]
-        return None if len(p) == 0 else self._torch.as_tensor(p.astype(np.float32))
-
-    def _hits_pedestrian(self, veh, peds, t_s: float, scale: float):
-        """Pedestrians at constant velocity (reference 4.3) against the ego box."""
-        torch = self._torch
-        from planner_service.world_model import boxes_overlap
-
-        px = peds[:, 0] + peds[:, 3] * torch.cos(peds[:, 2]) * t_s
-        py = peds[:, 1] + peds[:, 3] * torch.sin(peds[:, 2]) * t_s
-        pb = torch.stack([px, py, peds[:, 2], peds[:, 4], peds[:, 5]], -1)  # [P, 5]
-        e = veh[:, 0]
-        eb = torch.stack([e[:, 0] * scale, e[:, 1] * scale, e[:, 2], e[:, 4] * scale, e[:, 5] * scale], -1)
-        return boxes_overlap(eb[:, None], pb[None]).any(-1)
-
-
-def _relative_step(prev, nxt):
-    """Open-loop baseline: the step from pose prev to pose nxt (both [..., 4] in the vehicle's
-    t0 frame) expressed in prev's frame, so `advance` replays the fixed future exactly."""
-    import torch
-
-    c, s = torch.cos(prev[..., 2]), torch.sin(prev[..., 2])
-    dx, dy = nxt[..., 0] - prev[..., 0], nxt[..., 1] - prev[..., 1]
-    return torch.stack([c * dx + s * dy, -s * dx + c * dy, nxt[..., 2] - prev[..., 2], nxt[..., 3] - prev[..., 3]], -1)
-
 
 @register("p2dbm")
 def _p2dbm(**kw: Any) -> Planner:
@@ -219,4 +323,11 @@ def _p2dbm(**kw: Any) -> Planner:
 def _open_loop(**kw: Any) -> Planner:
     """The open-loop planning baseline (reference 5): same search, but every vehicle replays
     its t = 0 forecast and nobody reacts to anybody during planning."""
-    return P2DBMPlanner(name="open_loop", closed_loop=False, **kw)
+    return P2DBMPlanner(name="open_loop", **{"others": "open_loop", **kw})
+
+
+@register("p2dbm_route")
+def _p2dbm_route(**kw: Any) -> Planner:
+    """Ours, beyond the paper: route-following proposals rolled out against the learned,
+    reactive others (issue 7's study: the learned ego modes are the wrong candidate set)."""
+    return P2DBMPlanner(name="p2dbm_route", **{"proposals": True, "learned_modes": False, **kw})

@@ -1,0 +1,112 @@
+"""Route-anchored ego proposals (ours, beyond the paper; in the spirit of PDM-Closed's proposals).
+
+Every proposal follows the ego's route centreline with a constant-acceleration speed profile
+and a lateral offset that the ego reaches smoothly from where it is now. Pure numpy, ego frame
+of the planned scene, metres and seconds.
+
+  route      [Q, 2+]  x_m, y_m (, yaw_rad, lane_width_m) of the route ahead, in order
+  proposals  [C, T, 4] x_m, y_m, yaw_rad, speed_mps at t = step_s, 2 step_s, ... T step_s
+with C = len(accels_mps2) * len(lateral_offsets_m), accelerations varying fastest.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_FINE_DT_S = 0.1  # integration step of the speed profiles
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    """accels_mps2: the speed profiles (the study behind issue 7: -7 ... +3 m/s^2, the ego's
+    braking and acceleration limits). lateral_offsets_m: offsets from the route centreline,
+    left positive (0 = on the route; +-3.2 = a lane change to a neighbouring lane).
+    The ego reaches the offset from its current offset (smoothstep) over the distance it
+    covers in `lateral_time_s` at its current speed, at least `lateral_min_dist_m`: a car
+    moves sideways only while it rolls."""
+
+    accels_mps2: tuple[float, ...] = (-7.0, -4.0, -2.0, 0.0, 1.5, 3.0)
+    lateral_offsets_m: tuple[float, ...] = (0.0,)
+    lateral_time_s: float = 3.0
+    lateral_min_dist_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.accels_mps2 or not self.lateral_offsets_m:
+            raise ValueError("at least one acceleration and one lateral offset")
+        if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0:
+            raise ValueError("lateral_time_s and lateral_min_dist_m must be positive")
+
+    @property
+    def count(self) -> int:
+        return len(self.accels_mps2) * len(self.lateral_offsets_m)
+
+
+def _polyline(route_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Route points [Q, 2] -> (points without repeats [Q', 2], arc length [Q']); a route of
+    fewer than two distinct points becomes a straight line along the ego's heading."""
+    pts = np.asarray(route_xy, np.float64)[:, :2]
+    if len(pts) >= 2:
+        keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-3])
+        pts = pts[keep]
+    if len(pts) < 2:
+        pts = np.array([[0.0, 0.0], [200.0, 0.0]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    return pts, s
+
+
+def _project(pts: np.ndarray, s: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """Arc length and signed lateral offset (left +) of point p [2] on the polyline."""
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    L2 = np.maximum((ab ** 2).sum(1), 1e-12)
+    u = np.clip(((p - a) * ab).sum(1) / L2, 0.0, 1.0)
+    foot = a + u[:, None] * ab
+    i = int(np.argmin(np.hypot(*(p - foot).T)))
+    w = p - a[i]
+    lat = (ab[i, 0] * w[1] - ab[i, 1] * w[0]) / np.sqrt(L2[i])
+    return float(s[i] + u[i] * np.sqrt(L2[i])), float(lat)
+
+
+def _along(pts: np.ndarray, s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points [n, 2] and headings [n] at arc lengths q [n] (extrapolated straight past the ends)."""
+    seg = np.clip(np.searchsorted(s, q, side="right") - 1, 0, len(s) - 2)
+    d = pts[seg + 1] - pts[seg]
+    L = np.maximum(s[seg + 1] - s[seg], 1e-9)
+    u = (q - s[seg]) / L
+    xy = pts[seg] + u[:, None] * d
+    return xy, np.arctan2(d[:, 1], d[:, 0])
+
+
+def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
+                    cfg: ProposalConfig = ProposalConfig()) -> np.ndarray:
+    """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
+    (a proposal above the limit is never wanted: the speed reward penalises it)."""
+    pts, s = _polyline(route_xy)
+    s0, d0 = _project(pts, s, np.zeros(2))
+    v_max = max(float(speed_limit_mps), float(speed_mps), 1.0)
+    sub = int(round(step_s / _FINE_DT_S))
+    t_fine = np.arange(1, steps * sub + 1) * _FINE_DT_S  # [F]
+    out = np.zeros((cfg.count, steps, 4))
+    lat_dist = max(speed_mps * cfg.lateral_time_s, cfg.lateral_min_dist_m)
+    c = 0
+    for offset in cfg.lateral_offsets_m:
+        for a in cfg.accels_mps2:
+            v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
+            v_prev = np.concatenate([[speed_mps], v[:-1]])
+            q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
+            blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
+            d = offset + (d0 - offset) * (1.0 - blend * blend * (3.0 - 2.0 * blend))  # smoothstep
+            xy, yaw = _along(pts, s, q)
+            normal = np.stack([-np.sin(yaw), np.cos(yaw)], 1)
+            xy = xy + normal * d[:, None]
+            dd = np.diff(np.concatenate([[d0], d]))
+            ds = np.diff(np.concatenate([[s0], q]))
+            moving = ds > 1e-3
+            heading = yaw + np.where(moving, np.arctan2(dd, np.maximum(ds, 1e-3)), 0.0)
+            last = np.maximum.accumulate(np.where(moving, np.arange(len(ds)), -1))  # stopped: hold
+            heading = np.where(last >= 0, heading[np.maximum(last, 0)], 0.0)  # never moved: the ego's own heading
+            pick = np.arange(sub - 1, steps * sub, sub)
+            out[c] = np.stack([xy[pick, 0], xy[pick, 1], heading[pick], v[pick]], 1)
+            c += 1
+    return out
