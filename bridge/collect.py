@@ -5,6 +5,11 @@ Layout of OUT/: train/ and val/ with one file per episode, `<scenario>__s<seed>.
 order; manifest.json (command, seeds, counts). Crashed and stalled episodes stay in, as in the
 paper. Train seeds start at `--seeds` (>= 1000, never the benchmark's 0-19); validation seeds
 start at VAL_SEED_OFFSET. An interrupted collection resumes: finished files are kept.
+
+With `variants=True` every episode drives one of [the benchmark route, the scenario's
+collection-only variants] (`sumo_scenarios/variants.toml`), drawn from (seed, scenario); its
+file is then `<scenario>@<variant>__s<seed>.scenes` and its scenes carry that name. With
+several planners (`"autopilot,data_policy"`), episode seed s is driven by planners[s % n].
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ class CollectJob:
     scenario: str
     seed: int
     path: Path
+    variant: str = ""
 
 
 class _SceneSaver:
@@ -46,9 +52,13 @@ def collect_job(job: CollectJob) -> tuple[str, int, str]:
     from bridge.episode import EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
     from planner_service import planners  # noqa: PLC0415
 
+    from sumo_scenarios import variants  # noqa: PLC0415
+
     saver = _SceneSaver()
     try:
-        r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planners.make(job.planner), [saver])
+        scen = variants.load(job.scenario, job.variant)
+        r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planners.make(job.planner), [saver],
+                        scenario=scen)
         outcome = r["outcome"]
     except SumoError:
         outcome = "error"
@@ -68,16 +78,21 @@ def count_scenes(path: Path) -> int:
         return sum(1 for _ in msgpack.Unpacker(f, max_buffer_size=64 << 20))
 
 
-def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path):
+def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use_variants: bool = False):
+    from sumo_scenarios import variants  # noqa: PLC0415
+
+    drivers = planner.split(",")
     seed = first_seed
     while True:  # round-robin over scenarios so every scenario gets its share
         for s in scenarios:
-            yield CollectJob(planner, s, seed, folder / f"{s}__s{seed}.scenes")
+            v = variants.draw(s, seed) if use_variants else ""
+            name = f"{s}{variants.SEP}{v}" if v else s
+            yield CollectJob(drivers[seed % len(drivers)], s, seed, folder / f"{name}__s{seed}.scenes", v)
         seed += 1
 
 
 def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: int, folder: Path, workers: int,
-                  desc: str) -> dict:
+                  desc: str, use_variants: bool = False) -> dict:
     from tqdm import tqdm  # noqa: PLC0415
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -85,7 +100,7 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
     total = sum(have.values())
     outcomes: dict[str, int] = {}
     bar = tqdm(total=samples, initial=min(total, samples), desc=desc, unit="scene", dynamic_ncols=True, file=sys.stderr)
-    gen = _jobs(planner, scenarios, first_seed, folder)
+    gen = _jobs(planner, scenarios, first_seed, folder, use_variants)
     seeds_used: set[int] = set()
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
@@ -118,13 +133,14 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
 
 
 def collect(planner: str, scenarios: list[str], first_seed: int, samples: int, val_samples: int, out: Path,
-            workers: int, command: str) -> dict:
+            workers: int, command: str, use_variants: bool = False) -> dict:
     if first_seed < MIN_TRAIN_SEED:
         raise ValueError(f"collection seeds must start at >= {MIN_TRAIN_SEED}: 0-19 are the benchmark")
     manifest = {"command": command, "planner": planner, "scenarios": scenarios, "save_every_ticks": SAVE_EVERY_TICKS,
-                "dt_s": 0.1 * SAVE_EVERY_TICKS}
-    manifest["train"] = collect_split(planner, scenarios, first_seed, samples, out / "train", workers, "train")
+                "dt_s": 0.1 * SAVE_EVERY_TICKS, "variants": use_variants}
+    manifest["train"] = collect_split(planner, scenarios, first_seed, samples, out / "train", workers, "train",
+                                      use_variants)
     manifest["val"] = collect_split(planner, scenarios, VAL_SEED_OFFSET + first_seed, val_samples, out / "val",
-                                    workers, "val")
+                                    workers, "val", use_variants)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest

@@ -11,12 +11,15 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planner", default="data_policy", help="the driver that generates the data")
+    p.add_argument("--planner", default="data_policy",
+                   help="the driver that generates the data; a comma list alternates drivers by seed")
     p.add_argument("--seeds", default="1000-", help="first seed, as 'N-' (seeds N, N+1, ... until enough samples)")
     p.add_argument("--samples", type=int, default=20000, help="training scenes to collect (0.5 s apart)")
     p.add_argument("--val-samples", type=int, default=None, help="validation scenes (default: samples / 10)")
     p.add_argument("--scenarios", default="all", help="comma-separated scenario names, or 'all'")
     p.add_argument("--workers", type=int, default=2, help="parallel processes, one SUMO each")
+    p.add_argument("--variants", action="store_true",
+                   help="per episode, draw the benchmark route or one of sumo_scenarios/variants.toml (seeded)")
     p.add_argument("--out", type=Path, default=Path("data/collect"))
 
 
@@ -26,8 +29,9 @@ def main(args: argparse.Namespace) -> int:
     from bridge.collect import MIN_TRAIN_SEED, collect  # noqa: PLC0415
     from planner_service import planners  # noqa: PLC0415
 
-    if args.planner not in planners.names():
-        raise UserError(f"unknown planner {args.planner!r}; valid: {', '.join(planners.names())}")
+    bad = [p for p in args.planner.split(",") if p not in planners.names()]
+    if bad:
+        raise UserError(f"unknown planner {bad[0]!r}; valid: {', '.join(planners.names())}")
     spec = args.seeds.rstrip("-").split("-")[0]
     if not spec.isdigit() or int(spec) < MIN_TRAIN_SEED:
         raise UserError(f"--seeds must start at an integer >= {MIN_TRAIN_SEED} (0-19 are the benchmark), got {args.seeds!r}")
@@ -39,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
         raise UserError("--samples must be >= 1")
     val = args.val_samples if args.val_samples is not None else max(1, args.samples // 10)
     cmd = "p2dbm collect " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    m = collect(args.planner, scen, int(spec), args.samples, val, args.out, args.workers, cmd)
+    m = collect(args.planner, scen, int(spec), args.samples, val, args.out, args.workers, cmd, args.variants)
     print(f"train: {m['train']['scenes']} scenes in {m['train']['episodes']} episodes; "
           f"val: {m['val']['scenes']} scenes in {m['val']['episodes']} episodes -> {args.out}")
     return 0
