@@ -10,7 +10,7 @@ from planner_service.planners.base import Planner
 _FACTORIES: dict[str, Callable[..., Planner]] = {}
 # Modules that register planners, imported on first lookup (nothing happens at import time).
 _PROVIDERS = ("planner_service.planners.heuristic", "planner_service.planners.learned",
-              "planner_service.planners.p2dbm")
+              "planner_service.planners.p2dbm", "planner_service.planners.pdm", "planner_service.planners.cvae")
 BRIDGE_SIDE = {"sumo": "SUMO's own driver model drives the ego (bridge-side; needs SUMO itself)"}
 
 

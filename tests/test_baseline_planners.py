@@ -1,0 +1,126 @@
+"""The benchmark's baseline planners, `pdm` (numpy) and `cvae` (torch), on hand-made and
+synthetic scenes (no SUMO, no network)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner_service import planners
+from planner_service.wire import empty_scene, synthetic_scene, validate_target
+
+LIMIT = 14.0
+
+
+def straight_scene(ego_speed=8.0, others=()):
+    """The ego at the origin of a straight 3.5 m lane along +x, its route straight ahead.
+    others: (x, y, yaw, speed) boxes of 4.5 x 1.8 m, in the ego frame."""
+    s = empty_scene("t", 0)
+    s.vehicles[0] = (0, 0, 0, ego_speed, 4.5, 1.8, LIMIT)
+    for i, (x, y, yaw, v) in enumerate(others, start=1):
+        s.vehicles[i] = (x, y, yaw, v, 4.5, 1.8, LIMIT)
+    s.vehicles_mask[: 1 + len(others)] = True
+    xs = np.arange(-40.0, 120.0, 4.0)
+    s.road[: len(xs), 0] = xs
+    s.road[: len(xs), 3], s.road[: len(xs), 7] = 3.5, LIMIT
+    s.road_mask[: len(xs)] = True
+    rx = np.arange(1, 51) * 2.0
+    s.route[:50, 0], s.route[:50, 3] = rx, 3.5
+    s.route_mask[:50] = True
+    s.goal[:] = (rx[-1], 0, 0)
+    return s
+
+
+def test_pdm_free_road_accelerates_along_the_route():
+    pl = planners.make("pdm")
+    t = pl.plan(straight_scene(8.0))
+    validate_target(t)
+    assert t.speed_mps > 8.5 and t.x_m > 2.0 and abs(t.y_m) < 0.5
+    n = len(pl.cfg.lateral_offsets_m) * (len(pl.cfg.speed_fractions) + 1)
+    assert t.mode_values.shape == (n,) and t.mode == int(np.argmax(t.mode_values))
+    assert t.plan.shape == (8, 4) and np.all(np.diff(t.plan[:, 0]) > 0)
+
+
+def test_pdm_brakes_for_a_stopped_car_on_its_path():
+    free = planners.make("pdm").plan(straight_scene(10.0))
+    t = planners.make("pdm").plan(straight_scene(10.0, others=[(18.0, 0.0, 0.0, 0.0)]))
+    assert t.speed_mps < 9.0 < free.speed_mps
+    # the chosen profile stops behind the car (its rear bumper at 15.75 m)
+    assert t.plan[-1, 0] + 2.25 < 15.75
+
+
+def test_pdm_yields_to_a_crossing_car_and_never_picks_a_colliding_proposal():
+    # a car crossing from the right that the ego at full speed would meet in about 2 s
+    s = straight_scene(10.0, others=[(22.0, -20.0, np.pi / 2, 10.0)])
+    pl = planners.make("pdm")
+    t = pl.plan(s)
+    d = t.diagnostics
+    assert not d["terms"]["no_collision"].all()  # some proposals collide...
+    assert d["terms"]["no_collision"][t.mode] or d["fallback"]  # ...never the chosen one
+    assert t.speed_mps < 10.0
+
+
+def test_pdm_rejects_leaving_the_road():
+    pl = planners.make("pdm", lateral_offsets_m="0/4")  # 4 m: outside the only lane
+    t = pl.plan(straight_scene(8.0))
+    drivable = t.diagnostics["terms"]["drivable"]
+    k = len(pl.cfg.speed_fractions) + 1
+    assert drivable[:k].all() and not drivable[k:].any() and t.mode < k
+
+
+def test_pdm_deterministic_and_finite_on_a_cluttered_scene():
+    s = synthetic_scene(vehicles=30, road=400, seed=3)
+    a, b = planners.make("pdm").plan(s), planners.make("pdm").plan(s)
+    assert np.isfinite([a.x_m, a.y_m, a.yaw_rad, a.speed_mps]).all() and a.speed_mps >= 0
+    assert a.x_m == b.x_m and np.array_equal(a.mode_values, b.mode_values)
+
+
+def test_pdm_bad_option_is_a_clear_value_error():
+    with pytest.raises(ValueError, match="pdm"):
+        planners.make("pdm", horizon=3)
+    with pytest.raises(ValueError, match="speed_fractions"):
+        planners.make("pdm", speed_fractions="0/0.5")
+
+
+# ---- cvae (torch) ----
+@pytest.fixture(scope="module")
+def tiny_cvae(tmp_path_factory):
+    torch = pytest.importorskip("torch")
+    from planner_service.model import checkpoint as ckpt
+    from planner_service.model.config import preset
+    from planner_service.model.network import P2DBM
+
+    p = preset("cpu", variant="cvae")
+    cfg = dataclasses.replace(p.model, dim=32, heads=2, enc_layers=1, dec_layers=1, latent=8)
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ck") / "tiny_cvae.pt"
+    ckpt.save(path, P2DBM(cfg, p.features), {"note": "random weights for tests"})
+    return path
+
+
+def test_cvae_scores_every_ego_latent_against_shared_futures(tiny_cvae):
+    pl = planners.make("cvae", checkpoint=tiny_cvae, ego_latents=4, samples=3, plan_steps=3)
+    pl.reset("r", 0)
+    s = synthetic_scene(vehicles=12, road=300, seed=1)
+    t = pl.plan(s)
+    validate_target(t)
+    assert t.mode_values.shape == (4,) and t.mode == int(np.argmax(t.mode_values))
+    assert t.plan.shape == (8, 4) and np.allclose(t.plan[0, :2], [t.x_m, t.y_m])
+    d = t.diagnostics
+    assert d["candidates"].shape == (4, 9, 2) and d["others"].shape[0] == 3 * 11  # N samples x others
+    pl2 = planners.make("cvae", checkpoint=tiny_cvae, ego_latents=4, samples=3, plan_steps=3)
+    pl2.reset("r", 0)
+    assert np.array_equal(pl2.plan(s).mode_values, t.mode_values)  # seeded by reset
+
+
+def test_cvae_refuses_a_multimodal_checkpoint(tmp_path):
+    torch = pytest.importorskip("torch")
+    from planner_service.model import checkpoint as ckpt
+    from planner_service.model.config import preset
+    from planner_service.model.network import P2DBM
+
+    p = preset("cpu")
+    cfg = dataclasses.replace(p.model, dim=32, heads=2, enc_layers=1, dec_layers=1)
+    torch.manual_seed(0)
+    ckpt.save(tmp_path / "mm.pt", P2DBM(cfg, p.features), {})
+    with pytest.raises(ValueError, match="cvae checkpoint"):
+        planners.make("cvae", checkpoint=tmp_path / "mm.pt")
