@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -234,8 +234,11 @@ class P2DBMPlanner(Planner):
         from planner_service.world_model import RewardConfig
 
         self.name = name
+        # options named like a reward weight (collision, lane, speed, progress, ...) set the reward
+        reward_keys = {f.name for f in fields(RewardConfig)}
+        reward_kw = {k: overrides.pop(k) for k in list(overrides) if k in reward_keys}
         self.cfg = P2DBMConfig(**overrides)
-        self.reward = self.cfg.reward or RewardConfig()
+        self.reward = replace(self.cfg.reward or RewardConfig(), **reward_kw)
         self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         self.model, self.meta = ckpt.load(self.path)
         if self.model.cfg.variant != "multimodal":

@@ -1,0 +1,100 @@
+"""P2DBM decisions on constructed scenes (no SUMO, no checkpoint): the search picks the one
+candidate that avoids a collision, and never one that leaves the road.
+
+The scene: a straight two-lane road along +x (lanes at y = 0 and y = 3.5, 3.5 m wide), the ego
+at 10 m/s in the right lane, a stopped car 30 m ahead of it in the same lane. A stub model
+stands in for the network: every vehicle's mode k moves by a fixed step per 0.5 s in its own
+frame, so the outcome of every candidate is known in advance.
+"""
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from planner_service.model.config import FeatureConfig  # noqa: E402
+from planner_service.model.network import Prediction  # noqa: E402
+from planner_service.planners import p2dbm  # noqa: E402
+from planner_service.planners.p2dbm import P2DBMConfig  # noqa: E402
+from planner_service.wire import CAPS, empty_scene  # noqa: E402
+from planner_service.world_model import RewardConfig  # noqa: E402
+
+FC = FeatureConfig()
+
+
+def road_scene():
+    s = empty_scene("decide", 0, CAPS)
+    s.vehicles[:2] = [(0.0, 0.0, 0.0, 10.0, 4.5, 1.8, 13.9), (30.0, 0.0, 0.0, 0.0, 4.5, 1.8, 13.9)]
+    s.vehicles_mask[:2] = True
+    s.vehicle_ids[:2] = (0, 1)
+    xs = np.arange(-40.0, 120.0, 4.0)
+    for lane, y in enumerate((0.0, 3.5)):
+        rows = slice(lane * len(xs), (lane + 1) * len(xs))
+        s.road[rows, 0], s.road[rows, 1], s.road[rows, 3], s.road[rows, 7] = xs, y, 3.5, 13.9
+        s.road_mask[rows] = True
+    q = np.arange(0.0, 100.0, 4.0)
+    s.route[: len(q), 0], s.route[: len(q), 3] = q, 3.5
+    s.route_mask[: len(q)] = True
+    s.goal[:] = (100.0, 0.0, 0.0)
+    s.ego_world[:] = (0.0, 0.0, 0.0, 10.0)
+    return s
+
+
+class StubModel:
+    """The ego's mode k moves steps[k] = (dx, dy, dyaw, dspeed) metres per 0.5 s in its own
+    frame (its speed never below 0); every other vehicle stays where it is."""
+
+    fc = FC
+
+    def __init__(self, ego_steps_m):
+        self.ego = torch.tensor(ego_steps_m, dtype=torch.float32)  # [K, 4] metres
+        self.ego[:, [0, 1, 3]] /= FC.scale_m
+
+    def encode_context(self, feats):
+        return None
+
+    def __call__(self, feats, context=None):
+        B, A = feats["veh"].shape[:2]
+        K, H = self.ego.shape[0], FC.horizon
+        mean = torch.zeros(B, A, K, H, 4)
+        h = torch.arange(1, H + 1, dtype=torch.float32)[:, None]
+        mean[:, 0] = self.ego[:, None] * h  # the ego's modes; others stand still
+        dv = torch.maximum(self.ego[None, :, 3], -feats["veh"][:, 0, 3:4])  # [B, K] never below 0 m/s
+        mean[:, 0, :, :, 3] = dv[:, :, None]
+        return Prediction(mean, torch.ones_like(mean), torch.zeros(B, A, K))
+
+
+def search(model, cfg):
+    scene = road_scene()
+    gen = torch.Generator().manual_seed(0)
+    fc = p2dbm.forecast(model, scene)
+    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
+    states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s)
+    vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
+    returns = p2dbm.score(states, vmask, scene, FC.scale_m, FC.step_s, RewardConfig())
+    return p2dbm.select(returns, cand.samples)
+
+
+def test_only_the_free_learned_mode_is_chosen():
+    """Mode 0 keeps 10 m/s into the stopped car (the best speed reward until it hits), mode 1
+    stops at once, mode 2 swerves off the road: only mode 1 is free."""
+    model = StubModel([(5.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, -10.0), (4.0, 4.0, 0.0, 0.0)])
+    best, values = search(model, P2DBMConfig(samples=2, plan_steps=8))
+    assert best == 1, values
+    assert values[0] < values[1] - 10 and values[2] < values[1] - 10  # both pay the collision
+
+
+def test_only_the_braking_proposal_is_chosen():
+    """Route proposals: keeping speed or accelerating hits the car 30 m ahead; a lane change
+    to the left (3.5 m) avoids it and stays on the road; one 7 m to the left leaves the road.
+    Braking hard or the lane change are free; the lane change keeps its speed and wins."""
+    model = StubModel([(0.0, 0.0, 0.0, 0.0)])
+    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+                      accels_mps2=(-7.0, 0.0, 3.0), lateral_offsets_m=(0.0,))
+    best, values = search(model, cfg)
+    assert best == 0, values  # on the route only braking (-7 m/s^2: stops in 7.1 m) is free
+    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+                      accels_mps2=(-7.0, 0.0), lateral_offsets_m=(0.0, 3.5, 7.0))
+    best, values = search(model, cfg)
+    # candidates: (-7, 0 m), (0, 0 m), (-7, 3.5 m), (0, 3.5 m), (-7, 7 m), (0, 7 m)
+    assert best == 3, values  # the lane change at speed
+    assert values[5] < values[3] - 10 and values[1] < values[3] - 10  # off the road / into the car pay
