@@ -20,12 +20,14 @@ import concurrent.futures as cf
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -88,6 +90,22 @@ class Discovery:
                     return found
                 self._changed.wait(left)
 
+    def settle(self, session: Any, endpoints: Any, timeout_s: float = 1.5) -> None:
+        """Wait until the links to the processes already listening are up and their tokens
+        are in (a liveliness query answered by every linked peer), so that an empty answer
+        means nobody is there, not "not connected yet"."""
+        import zenoh
+
+        from planner_service import transport
+
+        transport.wait_connected(session, endpoints, timeout_s)
+        for r in session.liveliness().get(wire.alive_pattern(self.namespace), timeout=1.0):
+            key = wire.parse_alive_key(self.namespace, str(r.ok.key_expr)) if r.ok is not None else None
+            if key is not None and (r.ok.kind == zenoh.SampleKind.PUT):
+                with self._changed:
+                    self._alive.add(key)
+                    self._changed.notify_all()
+
     def close(self) -> None:
         try:
             self._sub.undeclare()
@@ -114,21 +132,28 @@ class _Gone(Exception):
 
 
 class RemotePlanner:
-    """A planner over Zenoh with a deadline and failover; see the module docstring."""
+    """A planner over Zenoh with a deadline and failover; see the module docstring.
+
+    first_timeout_s: the wait for an instance's first target of a run (it builds the run's
+    planner, a learned one may still be warming up); later targets wait timeout_s."""
 
     def __init__(self, session: Any, discovery: Discovery, name: str, namespace: str,
                  timeout_s: float = 10.0, realtime: bool = False, deadline_s: float = 0.1,
-                 spawned: "SpawnedPlanner | None" = None):
+                 spawned: "SpawnedPlanner | None" = None, first_timeout_s: float | None = None):
         self.session, self.discovery = session, discovery
         self.name, self.namespace = name, namespace
         self.timeout_s, self.realtime, self.deadline_s = timeout_s, realtime, deadline_s
+        self.first_timeout_s = max(timeout_s, first_timeout_s if first_timeout_s is not None else timeout_s)
         self.spawned = spawned
         self.run_id, self.seed = "", 0
         self._current: str | None = None
+        self._answered: set[str] = set()
         self._failed: set[str] = set()
         self._rtts_ms: list[float] = []
+        self._request_ms_max = 0.0
         self._counts = {"requests": 0, "failovers": 0, "deadline_misses": 0, "late_replies": 0}
         self._used: list[str] = []
+        self._infos: dict[str, dict] = {}
         self._pool = cf.ThreadPoolExecutor(1, thread_name_prefix="plan-request") if realtime else None
         self._pending: cf.Future | None = None
         self._last: wire.Target | None = None
@@ -136,6 +161,7 @@ class RemotePlanner:
     def reset(self, run_id: str, seed: int) -> None:
         self.run_id, self.seed = run_id, seed
         self._last, self._pending = None, None
+        self._answered.clear()
 
     # ---- one request ---------------------------------------------------------------
     def _pick(self) -> str:
@@ -143,7 +169,8 @@ class RemotePlanner:
         if self._current in alive:
             return self._current  # type: ignore[return-value]
         if not alive:
-            seen = ", ".join(f"{n}/{i}" for n, i in self.discovery.alive()) or "none"
+            seen = ", ".join(f"{n}/{i}" for n, i in self.discovery.alive()
+                             if (n, i) not in {(self.name, f) for f in self._failed}) or "none"
             gone = f"; unresponsive: {', '.join(sorted(self._failed))}" if self._failed else ""
             raise PlannerUnavailable(f"no alive planner {self.name!r} in namespace {self.namespace!r} "
                                      f"(alive: {seen}{gone})")
@@ -156,10 +183,11 @@ class RemotePlanner:
     def _call(self, instance: str, payload: bytes, seq: int, run_id: str) -> wire.Target:
         import zenoh
 
+        timeout_s = self.timeout_s if instance in self._answered else self.first_timeout_s
         t0 = time.perf_counter()
         replies = self.session.get(
             wire.plan_key(self.namespace, self.name, instance), payload=payload,
-            encoding=wire.SCENE_ENCODING, timeout=self.timeout_s, express=True,
+            encoding=wire.SCENE_ENCODING, timeout=timeout_s, express=True,
             consolidation=zenoh.ConsolidationMode.NONE, priority=zenoh.Priority.INTERACTIVE_HIGH)
         for r in replies:
             if r.ok is not None:
@@ -171,23 +199,28 @@ class RemotePlanner:
                     raise PlannerError(f"planner {self.name}/{instance} answered seq {target.seq} of "
                                        f"{target.run_id!r}, expected seq {seq} of {run_id!r}")
                 self._rtts_ms.append((time.perf_counter() - t0) * 1e3)
+                self._answered.add(instance)
                 return target
             if str(r.err.encoding) == wire.ERROR_ENCODING:
                 err = wire.decode_error(r.err.payload.to_bytes())
                 if err.code == "overloaded":
                     raise _Gone(f"{instance} overloaded")
                 raise PlannerError(f"planner {self.name}/{instance} rejected seq {seq}: {err}")
-            raise _Gone(f"{instance}: {r.err.payload.to_string()} after {self.timeout_s:g} s")
+            raise _Gone(f"{instance}: {r.err.payload.to_string()} after {timeout_s:g} s")
         raise _Gone(f"{instance}: no reply (it stopped serving)")
 
     def _request(self, payload: bytes, seq: int, run_id: str) -> wire.Target:
         """One target, failing over across alive instances; PlannerUnavailable when none is left."""
-        while True:
-            instance = self._pick()
-            try:
-                return self._call(instance, payload, seq, run_id)
-            except _Gone:
-                self._failed.add(instance)
+        t0 = time.perf_counter()
+        try:
+            while True:
+                instance = self._pick()
+                try:
+                    return self._call(instance, payload, seq, run_id)
+                except _Gone:
+                    self._failed.add(instance)
+        finally:  # the longest wait for one target, failovers included (wall time)
+            self._request_ms_max = max(self._request_ms_max, (time.perf_counter() - t0) * 1e3)
 
     # ---- the Planner interface -----------------------------------------------------
     def plan(self, scene: wire.Scene) -> wire.Target:
@@ -221,14 +254,29 @@ class RemotePlanner:
             return dataclasses.replace(target, run_id=scene.run_id, seq=scene.seq)
         return target
 
+    def _info_of(self, instance: str) -> dict[str, Any]:
+        if instance not in self._infos:
+            info = query_info(self.session, self.namespace, self.name, instance, timeout_s=0.5)
+            if info is None:
+                return {"planner": self.name, "instance": instance, "transport": "zenoh"}
+            self._infos[instance] = {**info, "transport": "zenoh"}
+        return self._infos[instance]
+
     def info(self) -> dict[str, Any]:
         """The serving instance's info (episode.json "planner"), picking it if needed."""
         try:
             instance = self._pick()
         except PlannerUnavailable:
             return {"planner": self.name, "transport": "zenoh", "instance": None}
-        info = query_info(self.session, self.namespace, self.name, instance) or {"planner": self.name}
-        return {**info, "transport": "zenoh"}
+        return self._info_of(instance)
+
+    def final_info(self) -> dict[str, Any]:
+        """The info of the instance that sent the last target (after a failover: the one that
+        finished the episode), with the instances used in order."""
+        answered = [i for i in self._used if i in self._answered]
+        if not answered:
+            return {"planner": self.name, "transport": "zenoh", "instance": None, "instances_used": list(self._used)}
+        return {**self._info_of(answered[-1]), "instances_used": list(dict.fromkeys(self._used))}
 
     def stats(self) -> dict[str, Any]:
         rtt = np.asarray(self._rtts_ms) if self._rtts_ms else np.zeros(1)
@@ -236,16 +284,18 @@ class RemotePlanner:
             "transport": "zenoh", "planner_name": self.name, "namespace": self.namespace,
             "mode": "realtime" if self.realtime else "lockstep",
             "deadline_ms": round(self.deadline_s * 1e3, 3) if self.realtime else None,
-            "timeout_s": self.timeout_s, "instances_used": list(dict.fromkeys(self._used)),
+            "timeout_s": self.timeout_s, "first_timeout_s": self.first_timeout_s,
+            "instances_used": list(dict.fromkeys(self._used)),
             "spawned_planner": self.spawned is not None, **self._counts,
             "rtt_ms_p50": round(float(np.percentile(rtt, 50)), 3),
             "rtt_ms_p99": round(float(np.percentile(rtt, 99)), 3),
             "rtt_ms_max": round(float(rtt.max()), 3),
+            "request_ms_max": round(self._request_ms_max, 3),
         }
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)  # a pending get ends by its timeout
+        if self._pool is not None:  # a pending get ends when the session closes: do not wait for it
+            self._pool.shutdown(wait=False, cancel_futures=True)
         if self.spawned is not None:
             self.spawned.stop()
             self.spawned = None
@@ -258,7 +308,7 @@ class SpawnedPlanner:
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
         self.log = tempfile.NamedTemporaryFile("w+", prefix=f"p2dbm-serve-{planner}-", suffix=".log", delete=False)
-        cmd = [sys.executable, "-m", "bridge.cli", "serve", "--planner", planner, "--namespace", namespace,
+        cmd = [sys.executable, "-m", "planner_service.cli", "serve", "--planner", planner, "--namespace", namespace,
                "--connect", connect, *extra]
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, env=env)
 
@@ -285,20 +335,37 @@ class SpawnedPlanner:
                 os.unlink(self.log.name)
 
 
+def registered(name: str) -> bool:
+    """`name` is a planner this installation can start with `p2dbm serve --planner NAME`."""
+    from planner_service import planners
+
+    return name in planners.names()
+
+
 def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str, connect: str,
                   spawn: bool = True, discover_s: float | None = None, spawn_timeout_s: float = 60.0,
                   serve_args: list[str] | tuple[str, ...] = ()) -> SpawnedPlanner | None:
-    """Wait for an alive `name`; if none and `spawn`, start one (returned, for the caller to stop).
+    """Wait for an alive `name`; if none and `spawn` and `name` is a registered planner, start
+    one (returned, for the caller to stop). Call discovery.settle first.
 
-    discover_s: how long to look before spawning (default 0.5 s) or refusing (`--no-spawn`,
-    default 5 s). Raises PlannerUnavailable with a one-line reason."""
-    wait = discover_s if discover_s is not None else (0.5 if spawn else 5.0)
+    discover_s: how long to look before spawning (default 0.5 s) or refusing (`--no-spawn`, or
+    a name that is not a registered planner: default 5 s). Raises PlannerUnavailable with a
+    one-line reason."""
+    can_spawn = spawn and registered(name)
+    wait = discover_s if discover_s is not None else (0.5 if can_spawn else 5.0)
     if discovery.wait_for(name, wait):
         return None
+    seen = ", ".join(f"{n}/{i}" for n, i in discovery.alive()) or "none"
     if not spawn:
-        seen = ", ".join(f"{n}/{i}" for n, i in discovery.alive()) or "none"
         raise PlannerUnavailable(f"no planner {name!r} alive in namespace {namespace!r} after {wait:g} s "
                                  f"(alive: {seen}); start one with `p2dbm serve --planner {name}` or drop --no-spawn")
+    if not can_spawn:
+        from planner_service import planners
+
+        raise PlannerUnavailable(f"no planner {name!r} alive in namespace {namespace!r} after {wait:g} s "
+                                 f"(alive: {seen}), and {name!r} is not a planner this installation can start "
+                                 f"({', '.join(planners.names())}); start it with "
+                                 f"`p2dbm serve --planner PLANNER --name {name}`")
     child = SpawnedPlanner(name, namespace, connect, serve_args)
     deadline = time.monotonic() + spawn_timeout_s
     while time.monotonic() < deadline:
@@ -312,89 +379,139 @@ def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str,
 
 
 # ---- `p2dbm run` without --inproc (called by bridge/commands/run.py) ----------------------------
+@dataclass(frozen=True)
+class ClientConfig:
+    """What `p2dbm run` needs to reach its planner over Zenoh (validated; built from the CLI)."""
+
+    planner: str
+    namespace: str = wire.DEFAULT_NAMESPACE
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    realtime: bool = False
+    deadline_s: float = 0.1           # --realtime: the wait for a target each tick
+    timeout_s: float = 10.0           # a planner silent this long is hung
+    first_timeout_s: float = 120.0    # the wait for an instance's first target (model warm-up)
+    spawn: bool = True                # start `p2dbm serve` if none is alive
+    discover_s: float | None = None   # None: 0.5 s before spawning, 5 s before refusing
+    checkpoint: str | None = None     # forwarded to a spawned planner; checked against a running one
+    planner_kw: tuple[tuple[str, Any], ...] = ()   # the same
+    monitor: bool = True              # publish scene/target/outcome for `p2dbm watch`
+
+    def __post_init__(self) -> None:
+        wire.check_chunk(self.planner, "planner name")
+        wire.check_namespace(self.namespace)
+        for what, v in (("--deadline-ms", self.deadline_s), ("--timeout-s", self.timeout_s),
+                        ("--first-timeout-s", self.first_timeout_s)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{what} must be > 0")
+        if self.discover_s is not None and not (math.isfinite(self.discover_s) and self.discover_s >= 0):
+            raise ValueError("--discover-s must be >= 0")
+
+    @classmethod
+    def from_args(cls, args: Any) -> "ClientConfig":
+        from planner_service import planners
+
+        return cls(planner=args.planner, namespace=args.namespace, listen=tuple(args.listen),
+                   connect=tuple(args.connect), realtime=args.realtime, deadline_s=args.deadline_ms / 1e3,
+                   timeout_s=args.timeout_s, first_timeout_s=args.first_timeout_s, spawn=not args.no_spawn,
+                   discover_s=args.discover_s, checkpoint=str(args.checkpoint) if args.checkpoint else None,
+                   planner_kw=tuple(sorted(planners.parse_kwargs(args.planner_kw).items())),
+                   monitor=not args.no_monitor)
+
+    def serve_args(self) -> list[str]:
+        """The `p2dbm serve` options that give a spawned planner this configuration."""
+        out = ["--checkpoint", self.checkpoint] if self.checkpoint else []
+        for k, v in self.planner_kw:
+            out += ["--planner-kw", f"{k}={str(v).lower() if isinstance(v, bool) else v}"]
+        return out
+
+
 def add_run_arguments(p: Any) -> None:
     from planner_service import transport
+    from planner_service.cli import float_in
 
     g = p.add_argument_group("planner over Zenoh (without --inproc)")
     g.add_argument("--realtime", action="store_true",
                    help="do not wait for a late planner: reuse the last target and count the miss")
-    g.add_argument("--deadline-ms", type=float, default=100.0, metavar="MS",
+    g.add_argument("--deadline-ms", type=float_in(0, 60_000), default=100.0, metavar="MS",
                    help="--realtime: how long a tick waits for its target (default 100 = one tick)")
-    g.add_argument("--timeout-s", type=float, default=10.0, metavar="S",
+    g.add_argument("--timeout-s", type=float_in(0, 3600), default=10.0, metavar="S",
                    help="a planner that does not answer within this is hung: fail over or end the episode (default 10)")
+    g.add_argument("--first-timeout-s", type=float_in(0, 3600), default=120.0, metavar="S",
+                   help="the wait for an instance's first answer of a run, while it builds and warms up its "
+                        "planner (default 120; a dead or stopped planner is still noticed within 2 s)")
     g.add_argument("--no-spawn", action="store_true",
                    help="refuse to start a planner service when none of that name is alive")
-    g.add_argument("--discover-s", type=float, default=None, metavar="S",
+    g.add_argument("--discover-s", type=float_in(0, 600, lo_open=False), default=None, metavar="S",
                    help="how long to look for an alive planner before spawning (0.5) or refusing (5)")
-    g.add_argument("--record", default=None, metavar="FILE.mcap", help="record every scene and target to MCAP")
+    g.add_argument("--record", type=Path, default=None, metavar="FILE.mcap", help="record every scene and target to MCAP")
     g.add_argument("--no-monitor", action="store_true", help="do not publish scene/target/outcome for `p2dbm watch`")
     transport.add_arguments(p)
 
 
-class _Link:
-    """One Zenoh session per `p2dbm run`, shared by the planner client and the monitor hook."""
+class Link:
+    """One Zenoh session per `p2dbm run`, shared by the planner client and the monitor hook;
+    `close` is bounded (transport.close_session)."""
 
-    def __init__(self, args: Any):
+    def __init__(self, cfg: ClientConfig):
         from planner_service import transport
 
-        self.session, self.endpoints = transport.session_from_args(args)
-        self.namespace = args.namespace
+        try:
+            self.session, self.endpoints = transport.open_session(cfg.listen, cfg.connect)
+        except (ValueError, ConnectionError) as e:
+            raise PlannerUnavailable(str(e)) from None
+        self.namespace = cfg.namespace
         self.discovery = Discovery(self.session, self.namespace)
 
     def close(self) -> None:
+        from planner_service import transport
+
         self.discovery.close()
-        self.session.close()
+        transport.close_session(self.session)
 
 
-def _remote(args: Any) -> bool:
-    from bridge.episode import SUMO_PLANNER
+def _check_running(planner: RemotePlanner, cfg: ClientConfig) -> None:
+    """Refuse --planner-kw / --checkpoint that the already-running instances were not started with."""
+    if not cfg.planner_kw and not cfg.checkpoint:
+        return
+    want = dict(cfg.planner_kw)
+    sha = file_sha256(cfg.checkpoint) if cfg.checkpoint else None
+    for instance in planner.discovery.instances(cfg.planner):
+        info = planner._info_of(instance)
+        have = info.get("planner_kw")
+        wrong = sorted(k for k, v in want.items() if have is None or k not in have or have[k] != v)
+        if wrong or (sha is not None and info.get("checkpoint_sha256") != sha):
+            what = ", ".join(f"{k}={want[k]}" for k in wrong) or f"--checkpoint {cfg.checkpoint}"
+            raise PlannerUnavailable(
+                f"planner {cfg.planner!r} instance {instance} is already running without {what} "
+                f"(its options: {have if have is not None else 'unknown'}); restart it with those options "
+                f"or run without them")
 
-    return not getattr(args, "inproc", False) and args.planner != SUMO_PLANNER
 
+def file_sha256(path: str) -> str:
+    import hashlib
 
-def _link(args: Any) -> _Link:
-    if getattr(args, "_zenoh_link", None) is None:
-        args._zenoh_link = _Link(args)
-    return args._zenoh_link
-
-
-def run_hooks(args: Any) -> list[Any]:
-    """The recorder (--record) and, for a remote planner, the live-monitoring publisher."""
-    hooks: list[Any] = []
-    if args.record:
-        from bridge.recording import McapRecorder
-
-        hooks.append(McapRecorder(args.record))
-    if _remote(args) and not args.no_monitor:
-        from bridge.monitor import MonitorHook
-
-        link = _link(args)
-        hooks.append(MonitorHook(link.session, link.namespace))
-    return hooks
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 @contextlib.contextmanager
-def open_remote_planner(args: Any) -> Iterator[RemotePlanner]:
-    """A RemotePlanner for `p2dbm run` (spawning `p2dbm serve` if none is alive); closes everything after."""
-    from bridge.cli import UserError
-
-    link = _link(args)
-    planner: RemotePlanner | None = None
+def open_remote_planner(cfg: ClientConfig, link: Link) -> Iterator[RemotePlanner]:
+    """A RemotePlanner for `p2dbm run` (spawning `p2dbm serve` if none is alive); stops a
+    spawned planner after. PlannerUnavailable (one line) if there is none to use."""
+    link.discovery.settle(link.session, link.endpoints)
+    spawned = find_or_spawn(link.session, link.discovery, cfg.planner, link.namespace,
+                            link.endpoints.reachable, spawn=cfg.spawn, discover_s=cfg.discover_s,
+                            serve_args=cfg.serve_args())
+    planner = RemotePlanner(link.session, link.discovery, cfg.planner, link.namespace,
+                            timeout_s=cfg.timeout_s, realtime=cfg.realtime, deadline_s=cfg.deadline_s,
+                            spawned=spawned, first_timeout_s=cfg.first_timeout_s)
     try:
-        try:
-            wire.check_chunk(args.planner, "planner name")
-            serve_args = ["--checkpoint", str(args.checkpoint)] if getattr(args, "checkpoint", None) else []
-            spawned = find_or_spawn(link.session, link.discovery, args.planner, link.namespace,
-                                    link.endpoints.reachable, spawn=not args.no_spawn,
-                                    discover_s=args.discover_s, serve_args=serve_args)
-        except (ValueError, PlannerUnavailable) as e:
-            raise UserError(str(e)) from None
-        planner = RemotePlanner(link.session, link.discovery, args.planner, link.namespace,
-                                timeout_s=args.timeout_s, realtime=args.realtime,
-                                deadline_s=args.deadline_ms / 1e3, spawned=spawned)
+        if spawned is None:
+            _check_running(planner, cfg)
         yield planner
     finally:
-        if planner is not None:
-            planner.close()
-        link.close()
-        args._zenoh_link = None
+        planner.close()

@@ -81,6 +81,7 @@ class PlannerService:
             "planner": self.planner_name, "name": self.name, "instance": self.instance,
             "namespace": self.namespace, "model": cfg.get("model", self.planner_name),
             "checkpoint": self.checkpoint, "checkpoint_sha256": self._checkpoint_sha,
+            "planner_kw": {k: v for k, v in self.kwargs.items() if k != "checkpoint"},
             "schemas": {"request": wire.SCENE_SCHEMA, "reply": wire.TARGET_SCHEMA, "error": wire.ERROR_SCHEMA},
             "config": cfg, "workers": self.workers, "host": socket.gethostname(), "pid": os.getpid(),
             "started_unix": round(self.started_unix, 3), "runs": len(self._runs),

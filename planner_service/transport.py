@@ -1,13 +1,19 @@
 """Zenoh sessions for both sides: safe defaults, one place that sets every transport number.
 
-Topologies (see README "Swapping planners over the network"):
-- **local** (no --listen, no --connect): loopback only, multicast scouting off. The first
-  process binds the local hub `tcp/127.0.0.1:7447`; later ones listen on a free loopback port
-  and connect to the hub, and gossip completes the peer mesh. This is what lets
-  `p2dbm serve &` and `p2dbm planners` find each other on one machine with no router.
-- **--listen ENDPOINT**: a peer listening there (others --connect to it).
-- **--connect ENDPOINT** (repeatable, e.g. `tcp/router-host:7447`): client mode behind a Zenoh
-  router (`zenohd`, the eclipse/zenoh image): many machines, no peer mesh.
+Topologies (see README "Topology"):
+- **local** (no --listen, no --connect): loopback only, multicast scouting off, no process is
+  a hub. There are `LOCAL_SLOTS` well-known loopback ports (7447-7454, or from
+  `$P2DBM_LOCAL_PORT`); a process listens on the first free one (a random port when all are
+  taken) and connects to all the others, retrying every <= 0.5 s in the background. So every
+  process is linked to every other directly: killing or stopping any one of them leaves the
+  others linked, and a process started later finds the survivors through any slot still held.
+- **--listen ENDPOINT** (and optionally --connect): a peer listening there.
+- **--connect ENDPOINT** alone (repeatable, e.g. `tcp/router-host:7447`): client mode behind a
+  Zenoh router (`zenohd`, the eclipse/zenoh image): many machines, no peer mesh.
+
+A hung peer (SIGSTOP) is dropped after the link lease (`LEASE_MS`): its liveliness tokens
+disappear and queries waiting on it end with no reply. `close_session` never blocks for more
+than `CLOSE_TIMEOUT_S` (zenoh's own close waits up to ~10 s on a hung peer).
 
 Never fork after a session was opened in this process (zenoh_notes.md 6.1): child processes
 are started with subprocess only. Key expressions live in `planner_service.wire`.
@@ -16,17 +22,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import socket
+import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
-LOCAL_HUB = "tcp/127.0.0.1:7447"
-LEASE_MS = 2000
-"""Link lease: a hung peer's liveliness token disappears after this (zenoh default 10 s)."""
+LOCAL_BASE_PORT = 7447
+LOCAL_PORT_ENV = "P2DBM_LOCAL_PORT"
+"""Environment variable: first port of the local slots (e.g. for tests or a second setup)."""
+LOCAL_SLOTS = 8
+LEASE_MS = 1000
+"""Link lease: a hung peer is dropped after this (zenoh default 10 s): well inside the 2 s
+a run may take to notice a dead or hung planner."""
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+"""Background reconnect to unreachable connect endpoints (a slot taken over later is joined within 0.5 s)."""
 CLIENT_CONNECT_TIMEOUT_MS = 5000
 """A client retries its router this long before failing (routers may start after clients)."""
+CLOSE_TIMEOUT_S = 0.5
+SETTLE_S = 1.5
+"""How long `wait_connected` waits for the links to the processes already listening."""
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+_UNCLOSED: list[Any] = []
 
 
 @dataclass(frozen=True)
@@ -62,6 +81,34 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def local_slots() -> list[str]:
+    """The well-known loopback endpoints of the local topology."""
+    raw = os.environ.get(LOCAL_PORT_ENV, "")
+    base = LOCAL_BASE_PORT
+    if raw:
+        if not raw.isdigit() or not 1024 <= int(raw) <= 65535 - LOCAL_SLOTS:
+            raise ValueError(f"{LOCAL_PORT_ENV}={raw!r} must be a port in [1024, {65535 - LOCAL_SLOTS}]")
+        base = int(raw)
+    return [f"tcp/127.0.0.1:{base + i}" for i in range(LOCAL_SLOTS)]
+
+
+def _port(endpoint: str) -> tuple[str, int] | None:
+    m = re.match(r"^tcp/([^:/]+|\[[^\]]+\]):(\d+)$", endpoint)
+    return (m.group(1).strip("[]"), int(m.group(2))) if m else None
+
+
+def _listening(endpoint: str) -> bool:
+    """Something accepts TCP connections there (a process holds that port)."""
+    hp = _port(endpoint)
+    if hp is None:
+        return False
+    try:
+        with socket.create_connection(hp, timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
 def make_config(ep: Endpoints, lease_ms: int = LEASE_MS) -> Any:
     import zenoh
 
@@ -77,13 +124,15 @@ def make_config(ep: Endpoints, lease_ms: int = LEASE_MS) -> Any:
     }
     if ep.mode == "client":
         values["connect/timeout_ms"] = CLIENT_CONNECT_TIMEOUT_MS
+    else:  # open at once; wait_connected waits for the links where it matters
+        values["scouting/delay"] = 0
+        values["connect/retry"] = CONNECT_RETRY
     for key, value in values.items():
         conf.insert_json5(key, json.dumps(value))
     return conf
 
 
-def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
-                 hub: str = LOCAL_HUB) -> tuple[Any, Endpoints]:
+def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> tuple[Any, Endpoints]:
     """Open a session for --listen/--connect (see the module docstring); returns it and its endpoints.
 
     Raises ConnectionError with a one-line reason if zenoh refuses (bad endpoint, port taken,
@@ -95,9 +144,10 @@ def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | 
         candidates = [Endpoints("client", (), connect)]
     elif listen or connect:
         candidates = [Endpoints("peer", listen, connect)]
-    else:  # local: be the hub, or join it
-        candidates = [Endpoints("peer", (hub,)),
-                      Endpoints("peer", (f"tcp/127.0.0.1:{free_port()}",), (hub,))]
+    else:  # local: the first free slot, connected to every other slot
+        slots = local_slots()
+        candidates = [Endpoints("peer", (s,), tuple(x for x in slots if x != s)) for s in slots]
+        candidates.append(Endpoints("peer", (f"tcp/127.0.0.1:{free_port()}",), tuple(slots)))
     error = ""
     for ep in candidates:
         try:
@@ -107,28 +157,95 @@ def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | 
     raise ConnectionError(f"cannot open a Zenoh session ({error})")
 
 
+def wait_connected(session: Any, ep: Endpoints, timeout_s: float = SETTLE_S) -> int:
+    """Wait until this session is linked to every process listening on its connect endpoints
+    (or timeout_s: a hung process accepts TCP but never completes the handshake). Returns the
+    number of linked peers or routers. Call before concluding that nobody is there."""
+    expected = sum(_listening(e) for e in ep.connect) if ep.mode == "peer" else min(1, len(ep.connect))
+    deadline = time.monotonic() + timeout_s
+    while True:
+        info = session.info
+        n = len(list(info.peers_zid() if ep.mode == "peer" else info.routers_zid()))
+        if n >= expected or time.monotonic() >= deadline:
+            return n
+        time.sleep(0.01)
+
+
+def close_session(session: Any, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close, but never block for more than timeout_s (a hung peer can make zenoh's close wait
+    ~10 s and then raise). False if it did not finish: `planner_service.cli.main` then ends
+    the process with os._exit once its result is written."""
+    done = threading.Event()
+
+    def close() -> None:
+        try:
+            session.close()
+        except Exception:  # noqa: BLE001 (close timed out or already closed: nothing to keep)
+            pass
+        finally:
+            done.set()
+
+    threading.Thread(target=close, name="zenoh-close", daemon=True).start()
+    if done.wait(timeout_s):
+        return True
+    _UNCLOSED.append(session)
+    return False
+
+
+def unclosed_sessions() -> int:
+    """Sessions whose close_session timed out in this process."""
+    return len(_UNCLOSED)
+
+
+def _endpoint_arg(raw: str) -> str:
+    try:
+        return check_endpoint(raw)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _namespace_arg(raw: str) -> str:
+    from planner_service.wire import check_namespace
+
+    try:
+        return check_namespace(raw)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """--listen, --connect, --namespace: the same three flags on every networked command."""
+    """--listen, --connect, --namespace: the same three flags on every networked command
+    (checked by argparse, before any session opens)."""
     from planner_service.wire import DEFAULT_NAMESPACE
 
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="listen here as a peer, e.g. tcp/127.0.0.1:7450 (default: the local loopback hub)")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="join a Zenoh router in client mode, e.g. tcp/HOST:7447 (repeatable)")
-    g.add_argument("--namespace", default=DEFAULT_NAMESPACE, metavar="NS",
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", type=_endpoint_arg,
+                   help="listen here as a peer, e.g. tcp/127.0.0.1:7460 (default: a free local slot, "
+                        f"{LOCAL_BASE_PORT}-{LOCAL_BASE_PORT + LOCAL_SLOTS - 1} or ${LOCAL_PORT_ENV})")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=_endpoint_arg,
+                   help="alone: join a Zenoh router in client mode, e.g. tcp/HOST:7447 (repeatable); "
+                        "with --listen: a peer to link to")
+    g.add_argument("--namespace", default=DEFAULT_NAMESPACE, metavar="NS", type=_namespace_arg,
                    help=f"key prefix, so parallel setups never cross (default {DEFAULT_NAMESPACE})")
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """What argparse cannot check: the environment. UserError, before any session opens."""
+    from planner_service.cli import UserError
+
+    if not (args.listen or args.connect):
+        try:
+            local_slots()
+        except ValueError as e:
+            raise UserError(str(e)) from None
 
 
 def session_from_args(args: argparse.Namespace) -> tuple[Any, Endpoints]:
     """open_session for parsed --listen/--connect/--namespace; UserError on bad values."""
-    from bridge.cli import UserError
-    from planner_service.wire import check_namespace
+    from planner_service.cli import UserError
 
+    check_args(args)
     try:
-        check_namespace(args.namespace)
-        for e in args.listen + args.connect:
-            check_endpoint(e)
         return open_session(args.listen, args.connect)
     except (ValueError, ConnectionError) as e:
         raise UserError(str(e)) from None

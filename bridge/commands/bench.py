@@ -15,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
 
     path = Path(__file__).resolve().parents[2] / "benchmarks" / BENCHES[args.bench]
     if not path.is_file():

@@ -7,16 +7,16 @@ import json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from planner_service import transport
+    from planner_service.cli import float_in
 
-    parser.add_argument("--wait-s", type=float, default=1.0, help="how long to listen for planners (default 1)")
+    parser.add_argument("--wait-s", type=float_in(0, 600, lo_open=False), default=1.0,
+                        help="at most this long for the links to the running processes to come up (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per instance")
     parser.add_argument("--local", action="store_true", help="list the planners this installation can host, and exit")
     transport.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    import time
-
     from bridge.client import Discovery, query_info
     from planner_service import transport
 
@@ -25,15 +25,15 @@ def main(args: argparse.Namespace) -> int:
 
         print("\n".join(planners.names()))
         return 0
-    session, _ = transport.session_from_args(args)
+    session, ep = transport.session_from_args(args)
     try:
         discovery = Discovery(session, args.namespace)
-        time.sleep(max(0.0, args.wait_s))  # history arrives as soon as the links are up
+        discovery.settle(session, ep, timeout_s=args.wait_s)  # every linked process has answered
         alive = discovery.alive()
-        rows = [(name, inst, query_info(session, args.namespace, name, inst)) for name, inst in alive]
+        rows = [(name, inst, query_info(session, args.namespace, name, inst, timeout_s=0.5)) for name, inst in alive]
         discovery.close()
     finally:
-        session.close()
+        transport.close_session(session)
     if args.json:
         for name, inst, info in rows:
             print(json.dumps({"name": name, "instance": inst, "info": info}))

@@ -53,7 +53,7 @@ def replay(path: str, planner_name: str, checkpoint: str | None = None) -> dict:
 def main(args: argparse.Namespace) -> int:
     import os
 
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
     from planner_service import wire
 
     if not os.path.isfile(args.recording):

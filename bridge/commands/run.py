@@ -2,52 +2,54 @@
 
     p2dbm run --scenario onramp_short --seed 0 --planner autopilot --inproc --out runs/x [--render x.gif]
     p2dbm run --net my.net.xml --from E1 --to E9 --planner autopilot --inproc --out runs/byo
+
+Every argument is checked before SUMO or Zenoh starts (a mistake: one line, exit 2);
+episode.json is written before the Zenoh session closes, so a hung peer cannot lose it.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import sys
+import tempfile
 from pathlib import Path
+from typing import Any
+
+from planner_service.cli import UserError, float_in, int_at_least
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from bridge import client  # noqa: PLC0415
+
     p.add_argument("--scenario", default="onramp_short", help="scenario name (see `p2dbm scenarios`)")
-    p.add_argument("--seed", type=int, default=0, help="traffic initialisation (0-19 = benchmark)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="traffic initialisation (0-19 = benchmark)")
     p.add_argument("--planner", default="autopilot", help="planner name (autopilot, data_policy, sumo, ...)")
     p.add_argument("--inproc", action="store_true", help="run the planner in this process (no Zenoh)")
     p.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder for episode.json")
     p.add_argument("--render", type=Path, default=None, metavar="FILE.gif", help="draw a top-down animated GIF")
-    p.add_argument("--time-limit", type=float, default=None, metavar="S", help="override the scenario's time limit (smoke tests)")
-    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint for a learned planner (--inproc)")
+    p.add_argument("--time-limit", type=float_in(0, 3600), default=None, metavar="S",
+                   help="override the scenario's time limit")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="checkpoint for a learned planner (in-process, or passed to a spawned `p2dbm serve`)")
     p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
-                   help="planner option with --inproc, repeatable (e.g. replan_every=5)")
+                   help="planner option, repeatable (e.g. replan_every=5): used in-process, passed to a spawned "
+                        "planner, refused by an already-running one started without it; recorded in episode.json")
+    p.add_argument("--quiet", action="store_true", help="no live progress line on a terminal")
     byo = p.add_argument_group("bring your own network")
     byo.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
     byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
     byo.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
-    byo.add_argument("--flow-rate", type=float, default=0.3, metavar="VPS", help="vehicles/s per lane on the ego's route (BYO)")
-    add = _client_fn("add_run_arguments")  # the Zenoh side adds its own flags
-    if add is not None:
-        add(p)
-
-
-def _client_fn(name: str):
-    """Optional hooks of the Zenoh client module (bridge/client.py):
-    add_run_arguments(parser), run_hooks(args) -> list of episode hooks,
-    open_remote_planner(args) -> context manager yielding a planner."""
-    try:
-        from bridge import client  # noqa: PLC0415
-    except ImportError:
-        return None
-    return getattr(client, name, None)
+    byo.add_argument("--flow-rate", type=float_in(0, 3), default=0.3, metavar="VPS",
+                     help="vehicles/s per lane on the ego's route (BYO)")
+    client.add_run_arguments(p)  # the Zenoh side adds its own flags
 
 
 def _scenario(args: argparse.Namespace):
     import sumo_scenarios  # noqa: PLC0415
-    from bridge.cli import UserError  # noqa: PLC0415
 
     if args.net is None:
+        if args.from_edge or args.to_edge:
+            raise UserError("--from/--to need --net FILE.net.xml (a scenario has its own route)")
         try:
             return sumo_scenarios.load(args.scenario)
         except ValueError as e:
@@ -60,58 +62,130 @@ def _scenario(args: argparse.Namespace):
         raise UserError(str(e)) from None
 
 
+def _check_writable(path: Path, what: str, is_dir: bool = False) -> None:
+    """Fail now, not after the episode: the folder exists (or can be made) and takes a file."""
+    folder = path if is_dir else path.parent
+    if not is_dir and path.is_dir():
+        raise UserError(f"{what} {path} is a folder, expected a file name")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".p2dbm-probe-"):
+            pass
+    except OSError as e:
+        raise UserError(f"{what} {path}: cannot write there ({e.strerror or e})") from None
+
+
+def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
+    """(scenario, EpisodeConfig, planner options, ClientConfig or None); UserError on any mistake."""
+    from bridge import client  # noqa: PLC0415
+    from bridge.episode import SUMO_PLANNER, EpisodeConfig  # noqa: PLC0415
+    from planner_service import planners, transport  # noqa: PLC0415
+
+    scen = _scenario(args)
+    try:
+        cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit)
+        kw = planners.parse_kwargs(args.planner_kw)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if args.checkpoint is not None and not args.checkpoint.is_file():
+        raise UserError(f"checkpoint {args.checkpoint} not found")
+    if args.planner == SUMO_PLANNER and (kw or args.checkpoint):
+        raise UserError("the bridge-side `sumo` driver takes no --planner-kw or --checkpoint")
+    _check_writable(args.out, "--out", is_dir=True)
+    for what in ("render", "record"):
+        if getattr(args, what) is not None:
+            _check_writable(getattr(args, what), f"--{what}")
+    zcfg = None
+    if args.planner != SUMO_PLANNER and not args.inproc:
+        try:
+            zcfg = client.ClientConfig.from_args(args)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        transport.check_args(args)
+    return scen, cfg, kw, zcfg
+
+
 @contextlib.contextmanager
-def open_planner(args: argparse.Namespace):
+def _planner(args: argparse.Namespace, kw: dict, zcfg: Any, hooks: list) -> Any:
     """The planner for this run: None for the bridge-side `sumo` driver, an in-process planner
-    with --inproc, else a Zenoh client (bridge.client)."""
-    from bridge.cli import UserError  # noqa: PLC0415
+    with --inproc, else a Zenoh client (a planner alive by that name, or a spawned one). Adds
+    the live-monitoring publisher to `hooks`; closes everything after (bounded)."""
+    from bridge import client  # noqa: PLC0415
     from bridge.episode import SUMO_PLANNER  # noqa: PLC0415
 
     if args.planner == SUMO_PLANNER:
         yield None
         return
-    if args.inproc:
+    if zcfg is None:
         from planner_service import planners  # noqa: PLC0415
 
         try:
-            kw = dict(planners.parse_kwargs(args.planner_kw), **({"checkpoint": args.checkpoint} if args.checkpoint else {}))
-            planner = planners.make(args.planner, **kw)
+            planner = planners.make(args.planner, **kw, **({"checkpoint": args.checkpoint} if args.checkpoint else {}))
         except (ValueError, FileNotFoundError) as e:
             raise UserError(str(e)) from None
         yield planner
         return
-    open_remote = _client_fn("open_remote_planner")
-    if open_remote is None:
-        raise UserError("the Zenoh planner client is not available in this build; pass --inproc")
-    with open_remote(args) as planner:
+    with contextlib.ExitStack() as stack:
+        try:
+            link = client.Link(zcfg)
+            stack.callback(link.close)
+            planner = stack.enter_context(client.open_remote_planner(zcfg, link))
+        except client.PlannerUnavailable as e:
+            raise UserError(str(e)) from None
+        if zcfg.monitor:
+            from bridge.monitor import MonitorHook  # noqa: PLC0415
+
+            hooks.append(MonitorHook(link.session, link.namespace))
         yield planner
 
 
-def main(args: argparse.Namespace) -> int:
-    from bridge.cli import UserError  # noqa: PLC0415
-    from bridge.episode import EXIT_PLANNER_UNAVAILABLE, EpisodeConfig, SumoError, run_episode, write_episode  # noqa: PLC0415
+def _planner_block(result: dict, planner: Any, kw: dict) -> None:
+    """episode.json "planner": the instance that finished the episode (after a failover, not
+    the first one), and the options it ran with."""
+    from bridge.client import RemotePlanner  # noqa: PLC0415
 
-    scen = _scenario(args)
-    hooks = []
+    block = planner.final_info() if isinstance(planner, RemotePlanner) else dict(result["config"]["planner"])
+    if planner is not None and not isinstance(planner, RemotePlanner):
+        block["planner_kw"] = dict(kw)
+    result["config"]["planner"] = block
+
+
+def main(args: argparse.Namespace) -> int:
+    from bridge.episode import EXIT_PLANNER_UNAVAILABLE, SumoError, run_episode, write_episode  # noqa: PLC0415
+
+    scen, cfg, kw, zcfg = _check(args)
+    hooks: list = []
     if args.render is not None:
         from bridge.render import GifRecorder  # noqa: PLC0415
         from bridge.roadmap import RoadMap  # noqa: PLC0415
 
         hooks.append(GifRecorder(args.render, RoadMap.load(scen.net_file)))
-    run_hooks = _client_fn("run_hooks")
-    if run_hooks is not None:
-        hooks += run_hooks(args)
-    cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit)
-    try:
-        with open_planner(args) as planner:
-            result = run_episode(cfg, planner, hooks, scenario=scen)
-    except SumoError as e:
-        raise UserError(str(e)) from None
-    path = write_episode(result, args.out)
+    if args.record is not None:
+        from bridge.recording import McapRecorder  # noqa: PLC0415
+
+        hooks.append(McapRecorder(str(args.record)))
+    with _planner(args, kw, zcfg, hooks) as planner:
+        if not args.quiet and sys.stderr.isatty():
+            from bridge.progress import ProgressLine  # noqa: PLC0415
+
+            hooks.append(ProgressLine(stats=getattr(planner, "stats", None)))
+        try:
+            result = run_episode(cfg, planner, hooks, scenario=scen).to_dict()
+        except SumoError as e:
+            raise UserError(str(e)) from None
+        _planner_block(result, planner, kw)
+        try:
+            path = write_episode(result, args.out)  # before the session closes
+        except OSError as e:
+            raise UserError(f"cannot write {args.out / 'episode.json'}: {e.strerror or e}") from None
     r = result
+    if r["outcome"] == "planner_unavailable":
+        print(f"p2dbm run: planner unavailable after {r['sim_time_s']:.1f} s: {r['detail']} -> {path}",
+              file=sys.stderr)
+        return EXIT_PLANNER_UNAVAILABLE
     print(f"{r['scenario']} seed {r['seed']} planner {r['planner']}: {r['outcome'].upper()} ({r['detail']}) "
           f"after {r['sim_time_s']:.1f} s, {r['distance_m']:.0f} m, mean {r['mean_speed_mps'] * 3.6:.0f} km/h, "
           f"planner p50 {r['wall']['latency_ms_p50']:.2f} ms -> {path}")
     if args.render is not None:
         print(f"rendered {args.render}", file=sys.stderr)
-    return EXIT_PLANNER_UNAVAILABLE if r["outcome"] == "planner_unavailable" else 0
+    return 0

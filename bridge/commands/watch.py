@@ -14,12 +14,22 @@ import time
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from planner_service import transport
+    from planner_service.cli import float_in
 
-    parser.add_argument("--run", default="*", help="only this run id (default: every run)")
-    parser.add_argument("--every", type=float, default=1.0, metavar="S", help="print interval (default 1 s)")
-    parser.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: until Ctrl-C)")
+    parser.add_argument("--run", default="*", type=_run_arg, help="only this run id (default: every run)")
+    parser.add_argument("--every", type=float_in(0, 3600), default=1.0, metavar="S", help="print interval (default 1 s)")
+    parser.add_argument("--duration", type=float_in(0, 1e7, lo_open=False), default=0.0, metavar="S",
+                        help="stop after S seconds (0: until Ctrl-C)")
     parser.add_argument("--exit-on-outcome", action="store_true", help="stop once every run seen has ended")
     transport.add_arguments(parser)
+
+
+def _run_arg(raw: str) -> str:
+    from planner_service import wire
+
+    if not raw:
+        raise argparse.ArgumentTypeError("expected a run id or *")
+    return raw if raw == "*" else wire.key_chunk(raw)  # the key chunk the bridge publishes that run under
 
 
 class Board:
@@ -82,7 +92,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         for s in subs:
             s.undeclare()
-        session.close()
+        transport.close_session(session)
     if not board.runs:
         print(f"no runs seen in namespace {args.namespace!r}", file=sys.stderr)
     return 0

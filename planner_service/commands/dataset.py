@@ -12,7 +12,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
 
     from planner_service.data.episodes import DataError
     from planner_service.data.store import Store, ensure_store

@@ -46,7 +46,7 @@ def table(res: dict[str, dict[str, float]], label: str, k: int) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
     import torch
 
     from planner_service.data.episodes import DataError

@@ -9,6 +9,7 @@ import threading
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from planner_service import transport
+    from planner_service.cli import int_at_least
 
     parser.add_argument("--planner", required=True, help="registered planner to host (see `p2dbm planners --local`)")
     parser.add_argument("--name", default=None, help="name to serve it under (default: the planner's name)")
@@ -16,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None, metavar="PATH", help="model checkpoint, for learned planners")
     parser.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
                         help="planner option, repeatable (e.g. replan_every=5 samples=4)")
-    parser.add_argument("--workers", type=int, default=2, help="worker threads (default 2)")
+    parser.add_argument("--workers", type=int_at_least(1), default=2, help="worker threads (default 2)")
     transport.add_arguments(parser)
 
 
@@ -27,7 +28,7 @@ def _raise_interrupt(*_: object) -> None:
 def main(args: argparse.Namespace) -> int:
     import os
 
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
     from planner_service import transport
     from planner_service.service import PlannerService
 
@@ -35,6 +36,7 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"checkpoint {args.checkpoint!r} not found")
     from planner_service.planners import parse_kwargs
 
+    transport.check_args(args)
     try:
         service = PlannerService(args.planner, name=args.name, namespace=args.namespace,
                                  checkpoint=args.checkpoint, workers=args.workers, instance=args.instance,
@@ -55,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         service.stop()
-        session.close()
+        transport.close_session(session)
     print(f"p2dbm serve: stopped after {service.counts['requests']} requests "
           f"({service.counts['errors']} errors)", file=sys.stderr)
     return 0
