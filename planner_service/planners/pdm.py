@@ -64,6 +64,21 @@ class PDMConfig:
 
 
 DS_M = 1.0  # centreline resolution
+RELEVANT_M = 10.0  # agents whose constant-velocity sweep stays this far from every path are ignored
+
+
+def _near_paths(agents: np.ndarray, paths: np.ndarray, horizon_s: float, margin_m: float) -> np.ndarray:
+    """bool [N]: the agent's straight sweep over horizon_s comes within margin_m of a path point."""
+    if len(agents) == 0:
+        return np.zeros(0, bool)
+    q = paths[:, ::2, :2].reshape(-1, 2)  # every 2 m
+    p0 = agents[:, :2]
+    d = np.stack([np.cos(agents[:, 2]), np.sin(agents[:, 2])], 1) * agents[:, 3:4] * horizon_s  # [N, 2]
+    w = q[None] - p0[:, None]  # [N, Q, 2]
+    u = np.clip((w * d[:, None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-9)[:, None], 0.0, 1.0)
+    gap = np.hypot(*(w - u[..., None] * d[:, None]).transpose(2, 0, 1))
+    reach = margin_m + 0.5 * np.hypot(agents[:, 4], agents[:, 5])
+    return (gap.min(1) < reach)
 
 
 def _centreline(scene: Scene, length_m: float) -> np.ndarray:
@@ -87,8 +102,9 @@ def _centreline(scene: Scene, length_m: float) -> np.ndarray:
     return np.stack([x, y, yaw], 1)
 
 
-def _offset_paths(base: np.ndarray, offsets: np.ndarray, ramp_m: float) -> np.ndarray:
-    """[O, M, 3]: base shifted left by each offset, blended in smoothly over ramp_m."""
+def _offset_paths(base: np.ndarray, offsets: np.ndarray, ramp_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """-> paths [O, M, 3]: base shifted left by each offset, blended in smoothly over ramp_m;
+    the shift [O, M] at each point (m, left > 0)."""
     s = np.arange(len(base)) * DS_M
     w = np.clip(s / ramp_m, 0.0, 1.0)
     w = w * w * (3 - 2 * w)  # smoothstep
@@ -96,7 +112,7 @@ def _offset_paths(base: np.ndarray, offsets: np.ndarray, ramp_m: float) -> np.nd
     x = base[None, :, 0] + offsets[:, None] * w * nx
     y = base[None, :, 1] + offsets[:, None] * w * ny
     yaw = np.unwrap(np.arctan2(np.gradient(y, axis=1), np.gradient(x, axis=1)), axis=1)
-    return np.stack([x, y, yaw], -1)
+    return np.stack([x, y, yaw], -1), offsets[:, None] * w[None]
 
 
 def _speed_cap(path: np.ndarray, lat_accel: float, ahead_m: float) -> np.ndarray:
@@ -154,16 +170,21 @@ class PDMPlanner(Planner):
         times = np.arange(T + 1) * c.step_s  # [T+1]
         # 1. forecast
         agents, static = self._forecast_inputs(scene)
-        agent_boxes = _cv_boxes(agents, times)  # [T+1, N, 5]
         # 2. propose
         length = max(v_lim, v0) * c.horizon_s + 30.0
-        paths = _offset_paths(_centreline(scene, length), np.asarray(c.lateral_offsets_m), max(c.offset_ramp_m, 1.5 * v0))
+        base = _centreline(scene, length)
+        offsets = np.asarray(c.lateral_offsets_m, np.float64)
+        paths, self._shift = _offset_paths(base, offsets, max(c.offset_ramp_m, 1.5 * v0))
+        self._base = base
+        agents = agents[_near_paths(agents, paths, c.horizon_s + max(c.ttc_horizons_s, default=0.0), RELEVANT_M)]
+        agent_boxes = _cv_boxes(agents, times)  # [T+1, N, 5]
         O = len(paths)
         speeds = np.array([f * v_lim for f in c.speed_fractions] + [0.0])  # the last: brake
         P = O * len(speeds)
         po = np.repeat(np.arange(O), len(speeds))  # proposal -> path
         pv = np.tile(speeds, O)  # proposal -> IDM target speed
         cap = _speed_cap(paths, c.lat_accel_mps2, max(15.0, 3.0 * v0))
+        self._paths, self._po = paths, po
         # 3. simulate
         s_p, v_p, a_p = self._simulate(paths, cap, po, pv, agents, agent_boxes, times, L, W, v0)  # [P, T+1]
         poses = _poses(paths, po, s_p)  # [P, T+1, 3]
@@ -209,17 +230,20 @@ class PDMPlanner(Planner):
         P, T = len(po), len(times) - 1
         # where every forecast box sits on every path: arc length, and whether it blocks the corridor
         N = len(agents)
-        if N:
-            xy = agent_boxes[..., :2]  # [T+1, N, 2]
-            d2 = ((xy[None, :, :, None, :] - paths[:, None, None, :, :2]) ** 2).sum(-1)  # [O, T+1, N, M]
-            idx = d2.argmin(-1)  # [O, T+1, N]
-            pyaw = np.take_along_axis(paths[..., 2][:, None, None, :].repeat(T + 1, 1).repeat(N, 2), idx[..., None], -1)[..., 0]
-            lat = np.sqrt(np.take_along_axis(d2, idx[..., None], -1)[..., 0])
-            rel = agents[None, None, :, 2] - pyaw
+        if N:  # projected on the unshifted centreline; a shifted path's lateral offset is subtracted
+            base, shift = self._base, self._shift  # [M, 3], [O, M] (offset x blend at each point)
+            xy = agent_boxes[..., :2].astype(np.float32)  # [T+1, N, 2]
+            d2 = ((xy[:, :, None, :] - base[None, None, :, :2].astype(np.float32)) ** 2).sum(-1)  # [T+1, N, M]
+            idx = d2.argmin(-1)  # [T+1, N]
+            by = base[idx, 2]
+            w = xy - base[idx, :2]
+            lat_base = -np.sin(by) * w[..., 0] + np.cos(by) * w[..., 1]  # signed, left > 0
+            lat = np.abs(lat_base[None] - shift[:, idx])  # [O, T+1, N]
+            rel = agents[None, None, :, 2] - paths[np.arange(O)[:, None, None], idx[None], 2]
             half_across = 0.5 * (np.abs(np.sin(rel)) * agents[:, 4] + np.abs(np.cos(rel)) * agents[:, 5])
             half_along = 0.5 * (np.abs(np.cos(rel)) * agents[:, 4] + np.abs(np.sin(rel)) * agents[:, 5])
-            on = (lat < W / 2 + half_across + c.path_margin_m) & (idx < M - 1)
-            s_a = idx * DS_M - half_along  # the box's near end along the path
+            on = (lat < W / 2 + half_across + c.path_margin_m) & (idx[None] < M - 1)
+            s_a = idx[None] * DS_M - half_along  # the box's near end along the path
             v_along = agents[:, 3] * np.cos(rel)
         s = np.zeros((P, T + 1))
         v = np.zeros((P, T + 1))
@@ -260,8 +284,7 @@ class PDMPlanner(Planner):
         coll = self._at_fault(ego_boxes[:, 1:], agent_boxes[1:], agents, v_p[:, 1:], static)  # [P, T]
         no_coll = ~coll.any(1)
         # drivable area
-        road = scene.road[scene.road_mask][:, :4].astype(np.float64)
-        drivable = ~(_offroad_m(poses[:, 1:, :2], road) > c.offroad_margin_m).any(1)
+        drivable = ~(self._offroad_along(scene, poses, s_p) > c.offroad_margin_m).any(1)
         # TTC: the ego held at its velocity for each horizon must not meet anybody
         ttc_ok = np.ones(P, bool)
         for h in c.ttc_horizons_s:
@@ -282,6 +305,19 @@ class PDMPlanner(Planner):
         terms = {"no_collision": no_coll, "drivable": drivable, "ttc": ttc_ok, "progress": progress, "comfort": comfort}
         return scores, terms
 
+    def _offroad_along(self, scene: Scene, poses: np.ndarray, s_p: np.ndarray) -> np.ndarray:
+        """Offroad distance [P, T] of each proposal's poses after t = 0, read from its path's
+        poses (rounded to DS_M) whose offroad distance is computed once."""
+        road = scene.road[scene.road_mask][:, :4].astype(np.float64)
+        paths = self._paths
+        lo, hi = paths[..., :2].reshape(-1, 2).min(0) - 6.0, paths[..., :2].reshape(-1, 2).max(0) + 6.0
+        road = road[((road[:, :2] >= lo) & (road[:, :2] <= hi)).all(1)]
+        if len(road) == 0:
+            return np.full(s_p[:, 1:].shape, np.inf)
+        off = _offroad_m(paths[:, ::2, :2], road)  # [O, M / 2]: every 2 m
+        i = np.clip(np.rint(s_p[:, 1:] / (2 * DS_M)).astype(int), 0, off.shape[1] - 1)
+        return off[self._po[:, None], i]
+
     @staticmethod
     def _at_fault(ego_boxes: np.ndarray, agent_boxes: np.ndarray, agents: np.ndarray, ego_v: np.ndarray,
                   static: np.ndarray) -> np.ndarray:
@@ -289,16 +325,19 @@ class PDMPlanner(Planner):
         P, T = ego_boxes.shape[:2]
         out = np.zeros((P, T), bool)
         if len(agents):
-            hit = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None])  # [P, T, N]
-            # where each agent sits in the ego's frame at that time
-            dx = agent_boxes[None, ..., 0] - ego_boxes[..., None, 0]
+            dx = agent_boxes[None, ..., 0] - ego_boxes[..., None, 0]  # [P, T, N]
             dy = agent_boxes[None, ..., 1] - ego_boxes[..., None, 1]
-            cy, sy = np.cos(ego_boxes[..., None, 2]), np.sin(ego_boxes[..., None, 2])
-            ahead = cy * dx + sy * dy
-            rel = np.abs((agent_boxes[None, ..., 2] - ego_boxes[..., None, 2] + math.pi) % (2 * math.pi) - math.pi)
-            from_behind = (ahead < -ego_boxes[..., None, 3] / 4) & (rel < math.pi / 4)
-            stopped = ego_v[..., None] < 0.1
-            out |= (hit & ~from_behind & ~stopped).any(-1)
+            reach = 0.5 * (np.hypot(ego_boxes[..., None, 3], ego_boxes[..., None, 4])
+                           + np.hypot(agent_boxes[None, ..., 3], agent_boxes[None, ..., 4]))
+            p, t, n = np.nonzero((dx * dx + dy * dy <= reach * reach) & (ego_v[..., None] >= 0.1))  # candidates
+            if len(p):
+                e, a = ego_boxes[p, t], agent_boxes[t, n]
+                hit = boxes_overlap(e, a)
+                # an agent closing in from behind, heading the same way, is not the ego's fault
+                ahead = np.cos(e[:, 2]) * dx[p, t, n] + np.sin(e[:, 2]) * dy[p, t, n]
+                rel = np.abs((a[:, 2] - e[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+                hit &= ~((ahead < -e[:, 3] / 4) & (rel < math.pi / 4))
+                out[p[hit], t[hit]] = True
         if len(static):
             out |= (boxes_overlap(ego_boxes[:, :, None], static[None, None]) & (ego_v[..., None] >= 0.1)).any(-1)
         return out
