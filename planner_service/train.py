@@ -1,5 +1,7 @@
 """Training loop: AdamW (decay on Linear weights), cosine to zero per step, clipping; per epoch
-train/val loss and forecasting metrics to a CSV and a PNG; a checkpoint after every epoch."""
+train/val loss and forecasting metrics to a CSV and a PNG; a checkpoint (with the optimiser,
+scheduler, RNG and progress, so `p2dbm train --resume` continues the run) every N steps and
+after every epoch."""
 from __future__ import annotations
 
 import csv
@@ -17,7 +19,7 @@ from tqdm import tqdm
 from planner_service.data.episodes import manifest_hash
 from planner_service.data.store import Store, ensure_store
 from planner_service.model import checkpoint
-from planner_service.model.config import Preset
+from planner_service.model.config import FeatureConfig, ModelConfig, Preset, TrainConfig, from_dict
 from planner_service.model.features import to_tensors
 from planner_service.model.loss import METRICS, loss, metric_sums
 from planner_service.model.network import P2DBM, count_parameters, decay_groups
@@ -81,10 +83,62 @@ def _plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+@dataclasses.dataclass
+class _Progress:
+    """Where a run stands; saved in the checkpoint's meta so a run resumes mid-epoch.
+    `epoch_rng` is the numpy Generator state at the start of `epoch` (the epoch's shuffle is
+    redrawn from it); `step` = optimiser steps done in that epoch; loss/count/seconds so far."""
+
+    epoch: int = 1
+    step: int = 0
+    global_step: int = 0
+    epoch_rng: dict | None = None
+    loss_sum: float = 0.0
+    loss_n: int = 0
+    epoch_s: float = 0.0
+    wall_s: float = 0.0
+    rows: list = dataclasses.field(default_factory=list)
+
+
+def _save(out: Path, model: P2DBM, meta: dict, prog: _Progress, opt, sched) -> None:
+    state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
+    checkpoint.save(out, model, {**meta, "progress": dataclasses.asdict(prog)}, train_state=state)
+
+
+def _write_curve(rows: list[dict], csv_path: Path, png_path: Path) -> None:
+    tmp = csv_path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[-1]))
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(csv_path)
+    _plot(rows, png_path)
+
+
+def resume_preset(path: Path, epochs: int | None = None) -> tuple[Preset, str, dict]:
+    """(preset, preset name, meta) of the run saved in checkpoint `path`; `epochs` extends it
+    (the cosine schedule is then recomputed for the new total at the current step)."""
+    meta = checkpoint.read_meta(path)
+    if "progress" not in meta:
+        raise checkpoint.CheckpointError(f"checkpoint {path} has no training state (made before --resume existed); "
+                                         "train a new run, or start one from its weights with --init")
+    tc = from_dict(TrainConfig, meta["train"])
+    if epochs is not None:
+        tc = dataclasses.replace(tc, epochs=epochs)
+    p = Preset(from_dict(ModelConfig, meta["model"]), tc, from_dict(FeatureConfig, meta["features"]))
+    return p, meta["preset"], meta
+
+
 def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_samples: int | None = None,
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
-          extra_meta: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train from scratch; writes out (checkpoint), out.csv, out.png. Returns the final meta."""
+          extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
+          init: Path | None = None, stop_after_steps: int | None = None) -> dict[str, Any]:
+    """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
+    (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
+    and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
+    shuffles and schedule: the curve continues as if never interrupted); `init` starts a new
+    run from another checkpoint's weights. `stop_after_steps` ends this call after that many
+    steps without a final save (an interruption, for tests). Returns the final meta."""
     tc = preset.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
@@ -92,25 +146,60 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     tr, va = Store(sdir, "train"), Store(sdir, "val")
     subset = rng.permutation(len(tr))[:max_samples] if max_samples else None
     n_train = len(tr) if subset is None else len(subset)
+    base_order = np.arange(len(tr)) if subset is None else subset
     model = P2DBM(preset.model, preset.features)
     opt = torch.optim.AdamW(decay_groups(model, tc.weight_decay), lr=tc.lr, betas=tc.betas)
-    steps = tc.epochs * math.ceil(n_train / tc.batch_size)
+    per_epoch = math.ceil(n_train / tc.batch_size)
+    steps = tc.epochs * per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)))
     out = Path(out)
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
     meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc),
-            "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir),
-                     "train_samples": n_train, "val_samples": len(va)},
+            "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir), "store": str(store_dir or ""),
+                     "train_samples": n_train, "val_samples": len(va), "max_samples": max_samples},
             "git_commit": checkpoint.git_commit(), "params": count_parameters(model), **(extra_meta or {})}
-    rows: list[dict] = []
-    t0 = time.time()
-    for epoch in range(1, tc.epochs + 1):
+    prog = _Progress()
+    if resume:
+        old, state = checkpoint.load_train_state(out)
+        od = old["meta"]["data"]
+        if od["manifest_sha256"] != meta["data"]["manifest_sha256"] or od["train_samples"] != n_train:
+            raise checkpoint.CheckpointError(f"checkpoint {out} was trained on other data ({od['dir']}, "
+                                             f"{od['train_samples']} samples): resume with that --data")
+        model.load_state_dict(old["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        prog = _Progress(**old["meta"]["progress"])
+        meta["command"] = old["meta"].get("command", "?")
+        meta["resumed"] = old["meta"].get("resumed", []) + [{"at_step": prog.global_step,
+                                                             "command": (extra_meta or {}).get("command", "?")}]
+        meta["init"] = old["meta"].get("init")
+        meta.update({k: old["meta"][k] for k in ("epochs_done", "wall_s", "final") if k in old["meta"]})
+    elif init is not None:
+        src, src_meta = checkpoint.load(init)
+        try:
+            model.load_state_dict(src.state_dict())
+        except RuntimeError as e:
+            raise checkpoint.CheckpointError(f"--init {init}: its weights do not fit this model "
+                                             f"({str(e).splitlines()[0][:120]})") from None
+        meta["init"] = {"checkpoint": str(init), "sha256": checkpoint.file_sha256(init),
+                        "epochs_done": src_meta.get("epochs_done")}
+    t_resume = time.time() - prog.wall_s
+    done_this_call = 0
+    while prog.epoch <= tc.epochs:
+        epoch = prog.epoch
+        if prog.epoch_rng is None:
+            prog.epoch_rng = rng.bit_generator.state
+        rng.bit_generator.state = prog.epoch_rng
+        order = rng.permutation(base_order)
         model.train()
-        tl, tn, te = 0.0, 0, time.time()
-        bar = tqdm(tr.batches(tc.batch_size, rng, subset), total=math.ceil(n_train / tc.batch_size),
+        te = time.time() - prog.epoch_s
+        bar = tqdm(range(prog.step * tc.batch_size, n_train, tc.batch_size), total=per_epoch, initial=prog.step,
                    desc=f"epoch {epoch}/{tc.epochs}", disable=not progress, unit="batch")
-        for raw in bar:
-            b = to_tensors(raw)
+        for s in bar:
+            if stop_after_steps is not None and done_this_call >= stop_after_steps:
+                return meta
+            b = to_tensors(tr.batch(order[s : s + tc.batch_size]))
             _, (l, parts) = forward_loss(model, b, tc.kl_weight)
             if not torch.isfinite(l):
                 raise FloatingPointError(f"non-finite loss at epoch {epoch}: {parts}")
@@ -119,29 +208,31 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
             sched.step()
-            tl, tn = tl + float(l.detach()), tn + 1
-            bar.set_postfix(loss=f"{tl / tn:.3f}")
+            prog.loss_sum, prog.loss_n = prog.loss_sum + float(l.detach()), prog.loss_n + 1
+            prog.step, prog.global_step, done_this_call = prog.step + 1, prog.global_step + 1, done_this_call + 1
+            bar.set_postfix(loss=f"{prog.loss_sum / prog.loss_n:.3f}")
+            if save_every and prog.global_step % save_every == 0 and prog.step < per_epoch:
+                prog.epoch_s, prog.wall_s = time.time() - te, time.time() - t_resume
+                _save(out, model, {**meta, "epochs_done": epoch - 1}, prog, opt, sched)
         train_s = time.time() - te
-        row = {"epoch": epoch, "train_loss": tl / max(tn, 1), "lr": sched.get_last_lr()[0],
+        row = {"epoch": epoch, "train_loss": prog.loss_sum / max(prog.loss_n, 1), "lr": sched.get_last_lr()[0],
                "train_samples_per_s": n_train / max(train_s, 1e-9)}
         row.update(evaluate(model, va, tc.batch_size, tc.kl_weight, val_batches))
-        row["wall_s"] = time.time() - t0
-        rows.append(row)
-        with open(csv_path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            w.writeheader()
-            w.writerows(rows)
-        _plot(rows, png_path)
+        row["wall_s"] = time.time() - t_resume
+        prog.rows.append(row)
+        _write_curve(prog.rows, csv_path, png_path)
+        prog = _Progress(epoch=epoch + 1, global_step=prog.global_step, epoch_rng=rng.bit_generator.state,
+                         wall_s=row["wall_s"], rows=prog.rows)
         meta.update(epochs_done=epoch, wall_s=row["wall_s"], final=row)
-        checkpoint.save(out, model, meta)
-        write_model_card(out.with_suffix(".md"), meta)
+        _save(out, model, meta, prog, opt, sched)
+        write_model_card(out.with_suffix(".md"), meta, out)
         if progress:
             tqdm.write(f"epoch {epoch}: " + " ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
     return meta
 
 
-def write_model_card(path: Path, meta: dict[str, Any]) -> None:
-    """A markdown card beside the checkpoint: how it was made and how well it does."""
+def write_model_card(path: Path, meta: dict[str, Any], ckpt: Path | None = None) -> None:
+    """A markdown card beside the checkpoint: how it was made, how to continue it, how well it does."""
     f, d = meta["final"], meta["data"]
     manifest = Path(d["dir"]) / "manifest.json"
     collect = json.loads(manifest.read_text()).get("command", "?") if manifest.is_file() else "?"
@@ -151,7 +242,12 @@ def write_model_card(path: Path, meta: dict[str, Any]) -> None:
         f"- train: `{meta.get('command', '?')}`",
         f"- git commit: `{meta['git_commit']}`; {meta['params']:,} parameters",
         f"- samples: {d['train_samples']} train, {d['val_samples']} val; epochs {meta['epochs_done']}; "
-        f"wall time {meta['wall_s'] / 60:.1f} min; seed {meta['train']['seed']}", "",
+        f"wall time {meta['wall_s'] / 60:.1f} min (training only, summed over sessions); seed {meta['train']['seed']}",
+        *([f"- weights initialised from `{meta['init']['checkpoint']}` (sha256 `{meta['init']['sha256'][:16]}`)"]
+          if meta.get("init") else []),
+        *([f"- continue this run (resumed {len(meta.get('resumed', []))} time(s) so far): "
+           f"`p2dbm train --resume {ckpt} --data {d['dir']} --epochs N`"] if ckpt else []),
+        "",
         "| val metric (first val batches, m) | value |", "|---|---|",
         *(f"| {k} | {f[k]:.3f} |" for k in ("val_loss", "minADE", "minFDE", "ADE_ml", "FDE_ml", "mode_acc",
                                              "ego_minADE", "ego_minFDE")),

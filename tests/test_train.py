@@ -117,3 +117,68 @@ def test_cli_train_eval_and_il_planner(tmp_path):
     assert abs(t.x_m) < 30 and abs(t.y_m) < 30 and t.speed_mps >= 0
     with pytest.raises(ValueError, match="not found"):
         planners.make("il_unimodal", checkpoint=tmp_path / "nope.pt")
+
+
+def _tiny_preset(epochs: int):
+    import dataclasses
+
+    from planner_service.model.config import Preset, TrainConfig
+    from tests.test_model import TINY
+
+    return Preset(dataclasses.replace(TINY, dropout=0.0), TrainConfig(batch_size=4, epochs=epochs, lr=1e-3),
+                  FeatureConfig())
+
+
+def test_resumed_training_continues_the_same_curve(tmp_path):
+    """One run of 3 epochs (7 steps each) vs the same run killed in epoch 2, 3 steps after its
+    step-10 save, and resumed: the same per-epoch losses and metrics, the same final weights.
+    A resume that skipped or repeated a batch, or lost the optimiser or schedule, differs."""
+    import csv
+
+    from planner_service.train import train
+
+    data = write_collection(tmp_path / "c", range(0, 3), range(50, 52), n_scenes=10)
+    kw = dict(progress=False, val_batches=2, save_every=5, store_dir=tmp_path / "store")
+    whole, parts = tmp_path / "whole.pt", tmp_path / "parts.pt"
+    train(data, whole, _tiny_preset(3), "tiny", **kw)
+    train(data, parts, _tiny_preset(3), "tiny", stop_after_steps=13, **kw)
+    p = checkpoint.read_meta(parts)["progress"]
+    assert (p["global_step"], p["epoch"], p["step"]) == (10, 2, 3)  # the last save, mid-epoch 2
+    train(data, parts, _tiny_preset(3), "tiny", resume=True, **kw)
+    rows = lambda p: list(csv.DictReader(open(p.with_suffix(".csv"))))  # noqa: E731
+    a, b = rows(whole), rows(parts)
+    assert len(a) == len(b) == 3
+    for ra, rb in zip(a, b):
+        for k in ("train_loss", "val_loss", "minADE", "minFDE", "mode_acc", "lr"):
+            assert float(ra[k]) == pytest.approx(float(rb[k]), rel=1e-5, abs=1e-7), (ra["epoch"], k)
+    wa, wb = checkpoint.load(whole)[0].state_dict(), checkpoint.load(parts)[0].state_dict()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=1e-5, atol=1e-6)
+    assert checkpoint.read_meta(parts)["resumed"][0]["at_step"] == 10
+    # a control: without the optimiser state the curve would not be the same
+    assert float(a[0]["train_loss"]) != pytest.approx(float(a[1]["train_loss"]), rel=1e-3)
+
+
+def test_resume_cli_errors_are_one_line(tmp_path):
+    data = write_collection(tmp_path / "c", range(0, 2), range(50, 51), n_scenes=8)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", "train", *a], capture_output=True,  # noqa: E731
+                                    text=True, timeout=120, env=env)
+    r = run("--resume", str(tmp_path / "nope.pt"))
+    assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
+    out = tmp_path / "ck.pt"
+    r = run("--preset", "cpu", "--data", str(data), "--out", str(out), "--epochs", "1", "--batch-size", "8",
+            "--threads", "1", "--no-progress", "--val-batches", "1")
+    assert r.returncode == 0, r.stderr
+    r = run("--resume", str(out), "--lr", "0.1")
+    assert r.returncode == 2 and "drop --lr" in r.stderr
+    r = run("--resume", str(out), "--threads", "1", "--no-progress")
+    assert r.returncode == 0 and "all 1 epochs done" in r.stdout, r.stderr
+    r = run("--resume", str(out), "--epochs", "2", "--threads", "1", "--no-progress", "--val-batches", "1")
+    assert r.returncode == 0 and "2 epochs" in r.stdout, r.stderr
+    assert len(out.with_suffix(".csv").read_text().splitlines()) == 3  # header + 2 epochs
+    assert "p2dbm train --resume" in out.with_suffix(".md").read_text()
+    # --init: a new run from those weights; a model of another size is refused in one line
+    r = run("--preset", "paper", "--data", str(data), "--out", str(tmp_path / "p.pt"), "--init", str(out),
+            "--epochs", "1", "--threads", "1", "--no-progress")
+    assert r.returncode == 2 and "do not fit" in r.stderr and "Traceback" not in r.stderr

@@ -8,43 +8,86 @@ from pathlib import Path
 from planner_service.model.config import PRESETS, VARIANTS
 
 
+RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
+                "route_encoder")
+"""Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="model/optimiser sizes (default cpu)")
-    p.add_argument("--variant", choices=VARIANTS, default="multimodal")
-    p.add_argument("--data", type=Path, required=True, help="collection dir (output of p2dbm collect)")
-    p.add_argument("--out", type=Path, required=True, help="checkpoint path; FILE.csv and FILE.png beside it")
-    p.add_argument("--epochs", type=int, help="override the preset's epochs")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="model/optimiser sizes (default cpu)")
+    p.add_argument("--variant", choices=VARIANTS, help="default multimodal")
+    p.add_argument("--data", type=Path, help="collection dir (output of p2dbm collect); with --resume, default: the run's")
+    p.add_argument("--out", type=Path, help="checkpoint path; FILE.csv, FILE.png and FILE.md beside it")
+    p.add_argument("--resume", type=Path, metavar="CKPT",
+                   help="continue the run saved in CKPT (optimiser, schedule, RNG, curve); writes CKPT")
+    p.add_argument("--init", type=Path, metavar="CKPT", help="a new run starting from CKPT's weights")
+    p.add_argument("--epochs", type=int, help="override the preset's epochs (with --resume: the run's new total)")
+    p.add_argument("--save-every", type=int, default=500, help="also checkpoint every N optimiser steps (default 500)")
     p.add_argument("--max-samples", type=int, help="use at most N training samples (a seeded random subset)")
     p.add_argument("--batch-size", type=int, help="override the preset's batch size")
     p.add_argument("--lr", type=float, help="override the preset's peak learning rate")
+    p.add_argument("--route-points", type=int, help="route tokens the ego sees (default 4)")
+    p.add_argument("--route-stride", type=int, help="every N-th 2 m route point (default 5: 10 m apart)")
+    p.add_argument("--route-encoder", action="store_true", help="the ego also attends to the route in the encoder")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _new_preset(args: argparse.Namespace):
+    import dataclasses
+
+    from planner_service.model.config import preset
+
+    p = preset(args.preset or "cpu", args.variant or "multimodal", epochs=args.epochs, batch_size=args.batch_size,
+               lr=args.lr)
+    feats = {k: v for k, v in (("route_points", args.route_points), ("route_stride", args.route_stride)) if v is not None}
+    model = dataclasses.replace(p.model, route_in_encoder=True) if args.route_encoder else p.model
+    return dataclasses.replace(p, model=model, features=dataclasses.replace(p.features, **feats))
+
+
 def main(args: argparse.Namespace) -> int:
-    from bridge.cli import UserError
+    from planner_service.cli import UserError
     import torch
 
     from planner_service.data.episodes import DataError
-    from planner_service.model.config import preset
-    from planner_service.train import train
+    from planner_service.model.checkpoint import CheckpointError
+    from planner_service.train import resume_preset, train
 
     torch.set_num_threads(args.threads)
     try:
-        p = preset(args.preset, args.variant, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr)
-    except ValueError as e:
+        if args.resume:
+            given = [k for k in RUN_SETTINGS if getattr(args, k) not in (None, False)]
+            if given:
+                raise UserError(f"--resume takes the run's settings from {args.resume}; drop --"
+                                + ", --".join(g.replace("_", "-") for g in given))
+            if args.out and args.out.resolve() != args.resume.resolve():
+                raise UserError("--resume writes the checkpoint it continues: drop --out")
+            p, preset_name, old = resume_preset(args.resume, args.epochs)
+            data, out, max_samples = args.data or Path(old["data"]["dir"]), args.resume, old["data"].get("max_samples")
+            if old.get("epochs_done", 0) >= p.train.epochs and not old["progress"]["step"]:
+                print(f"{out}: all {p.train.epochs} epochs done; pass --epochs N (> {p.train.epochs}) to train on")
+                return 0
+        else:
+            if args.data is None or args.out is None:
+                raise UserError("--data and --out are required (or --resume CKPT)")
+            p, preset_name = _new_preset(args), args.preset or "cpu"
+            data, out, max_samples = args.data, args.out, args.max_samples
+        if args.save_every < 0:
+            raise UserError("--save-every must be >= 0 (0: only at epoch ends)")
+    except (ValueError, CheckpointError) as e:
         raise UserError(str(e)) from None
     t0 = time.time()
     try:
-        meta = train(args.data, args.out, p, args.preset, max_samples=args.max_samples, store_dir=args.store,
-                     progress=not args.no_progress, val_batches=args.val_batches,
+        meta = train(data, out, p, preset_name, max_samples=max_samples, store_dir=args.store,
+                     progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
+                     save_every=args.save_every, init=args.init,
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
-    except DataError as e:
+    except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None
     f = meta["final"]
-    print(f"wrote {args.out} ({meta['params']:,} params, {meta['epochs_done']} epochs, {time.time() - t0:.0f} s): "
+    print(f"wrote {out} ({meta['params']:,} params, {meta['epochs_done']} epochs, {time.time() - t0:.0f} s): "
           f"val minADE {f['minADE']:.2f} m, minFDE {f['minFDE']:.2f} m, mode acc {f['mode_acc']:.2f}")
     return 0
 
