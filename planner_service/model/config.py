@@ -63,6 +63,10 @@ class ModelConfig:
     dropout: float = 0.1
     std_min: float = 0.01
     """Predicted std = std_min + exp(log_std) (reference 2.5)."""
+    route_in_encoder: bool = False
+    """The ego also attends to the route tokens in every encoder layer (so its encoding, and
+    through it every mode query, carries the route), not only in the decoder. False (the
+    default, and what checkpoints made before this flag load as) = decoder only."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -149,7 +149,8 @@ class P2DBM(nn.Module):
         base = valid & near
         is_route = kind == KINDS.index("route")
         is_ego = (ar == 0)[None, :, None]
-        enc_mask, dec_mask = base & ~is_route, base & (~is_route | is_ego)
+        enc_route = is_ego if self.cfg.route_in_encoder else torch.zeros_like(is_ego)
+        enc_mask, dec_mask = base & (~is_route | enc_route), base & (~is_route | is_ego)
         # a query with nothing to attend to (padding) attends to everything: no NaN
         enc_mask = enc_mask | ~enc_mask.any(-1, keepdim=True)
         dec_mask = dec_mask | ~dec_mask.any(-1, keepdim=True)
