@@ -348,11 +348,11 @@ def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str,
     """Wait for an alive `name`; if none and `spawn` and `name` is a registered planner, start
     one (returned, for the caller to stop). Call discovery.settle first.
 
-    discover_s: how long to look before spawning (default 0.5 s) or refusing (`--no-spawn`, or
-    a name that is not a registered planner: default 5 s). Raises PlannerUnavailable with a
-    one-line reason."""
+    discover_s: how long to look before spawning (default 0.5 s) or refusing (default 5 s with
+    `--no-spawn`, 2 s for a name that is not a registered planner). Raises PlannerUnavailable
+    with a one-line reason."""
     can_spawn = spawn and registered(name)
-    wait = discover_s if discover_s is not None else (0.5 if can_spawn else 5.0)
+    wait = discover_s if discover_s is not None else (0.5 if can_spawn else 2.0 if spawn else 5.0)
     if discovery.wait_for(name, wait):
         return None
     seen = ", ".join(f"{n}/{i}" for n, i in discovery.alive()) or "none"

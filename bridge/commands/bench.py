@@ -10,7 +10,9 @@ BENCHES = {"transport": "bench_transport.py", "planner": "bench_planner.py"}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bench", choices=sorted(BENCHES), help="which benchmark")
-    parser.add_argument("--n", type=int, default=None, help="timed calls per measurement (default: the benchmark's own)")
+    from planner_service.cli import int_at_least
+
+    parser.add_argument("--n", type=int_at_least(1), default=None, help="timed calls per measurement (default: the benchmark's own)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import json
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="FILE.mcap", help="made by `p2dbm run --record`")
@@ -58,12 +60,19 @@ def main(args: argparse.Namespace) -> int:
 
     if not os.path.isfile(args.recording):
         raise UserError(f"recording {args.recording!r} not found")
+    with open(args.recording, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise UserError(f"{args.recording} is not an MCAP recording (made by `p2dbm run --record FILE.mcap`)")
     try:
         report = replay(args.recording, args.planner, args.checkpoint)
     except ValueError as e:  # unknown planner, or a recording that breaks the contract
         raise UserError(str(e)) from None
     except wire.WireError as e:
         raise UserError(f"{args.recording}: {e}") from None
+    except Exception as e:  # noqa: BLE001 (a broken file: mcap and struct raise their own errors)
+        if type(e).__module__.split(".")[0] not in ("mcap", "struct") and not isinstance(e, (EOFError, OSError)):
+            raise
+        raise UserError(f"{args.recording}: broken MCAP recording ({type(e).__name__}: {e})") from None
     if args.json:
         print(json.dumps(report))
     else:
