@@ -31,3 +31,21 @@ def test_planner_service_never_imports_sumo():
 def test_imports_do_nothing_heavy():
     mods = imported_after("import bridge.episode, bridge.sumo_world, planner_service.planners.learned")
     assert not mods & {"libsumo", "torch", "zenoh"}
+
+
+def test_planner_service_never_imports_bridge():
+    """The arrow runs one way: the bridge imports the planner side (wire, cli), never back."""
+    import ast
+
+    offenders = []
+    for path in sorted((ROOT / "planner_service").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names if n.split(".")[0] == "bridge"]
+    assert not offenders, offenders
+    mods = imported_after(
+        "import planner_service.cli, planner_service.service, planner_service.transport, "
+        "planner_service.commands.serve, planner_service.commands.dataset\n"
+        "from planner_service import planners; planners.names()")
+    assert not {m for m in mods if m.split(".")[0] == "bridge"}
