@@ -6,20 +6,30 @@ summary.md (outcome rates per planner, overall and per scenario).
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import multiprocessing as mp
-from collections import Counter, defaultdict
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-
-from bridge.rules import OUTCOMES
+from typing import Iterator
 
 CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps",
-              "latency_ms_p50", "latency_ms_p99", "detail")
+              "min_gap_m", "min_ttc_s", "latency_ms_p50", "latency_ms_p99", "detail")
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
+BACKENDS = ("process", "ray")
+
+
+@dataclass(frozen=True)
+class ZenohLink:
+    """How a worker reaches the served planners: namespace, and --connect endpoints (a Zenoh
+    router) or () for the local loopback topology."""
+
+    namespace: str
+    connect: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -31,28 +41,103 @@ class Job:
     time_limit_s: float | None = None
     checkpoint: str | None = None
     planner_kw: tuple[tuple[str, object], ...] = ()
+    zenoh: ZenohLink | None = None  # None: the planner runs inside the worker process
 
     @property
     def path(self) -> Path:
         return self.out_dir / "episodes" / self.planner / self.scenario / f"s{self.seed}" / "episode.json"
 
 
-def run_job(job: Job) -> dict:
-    """Worker entry point (a fresh spawned process; one libsumo simulation at a time)."""
-    from bridge.episode import SUMO_PLANNER, EpisodeConfig, SumoError, run_episode, write_episode  # noqa: PLC0415
-    from planner_service import planners  # noqa: PLC0415
+def episode(job: Job) -> dict:
+    """Run one job's episode and return its result (not written). In a fresh process (one
+    libsumo simulation at a time): a spawned pool worker or a Ray worker."""
+    from bridge.episode import SUMO_PLANNER, EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
+    from bridge.stats import EpisodeStats  # noqa: PLC0415
 
-    planner = None
-    if job.planner != SUMO_PLANNER:
-        kw = dict(job.planner_kw, **({"checkpoint": job.checkpoint} if job.checkpoint else {}))
-        planner = planners.make(job.planner, **kw)
     cfg = EpisodeConfig(scenario=job.scenario, seed=job.seed, planner=job.planner, time_limit_s=job.time_limit_s)
+    stats = EpisodeStats()
     try:
-        result = run_episode(cfg, planner)
+        if job.planner == SUMO_PLANNER:
+            result = _as_dict(run_episode(cfg, None, [stats]))
+        elif job.zenoh is None:
+            from planner_service import planners  # noqa: PLC0415
+
+            kw = dict(job.planner_kw, **({"checkpoint": job.checkpoint} if job.checkpoint else {}))
+            result = _as_dict(run_episode(cfg, planners.make(job.planner, **kw), [stats]))
+        else:
+            result = _remote_episode(job, cfg, stats)
     except SumoError as e:
-        return _write_episode_error(job, str(e))
+        return error_result(job, str(e))
+    result["stats"] = stats.summary()
+    return result
+
+
+def _as_dict(result) -> dict:
+    return result.to_dict() if hasattr(result, "to_dict") else result
+
+
+def _remote_episode(job: Job, cfg, stats) -> dict:
+    """The episode against a served planner (alive by that name; never spawned here: the
+    grid's parent process serves the planners, see `served_planners`)."""
+    from bridge import client  # noqa: PLC0415
+    from bridge.episode import run_episode  # noqa: PLC0415
+
+    ccfg = client.ClientConfig(planner=job.planner, namespace=job.zenoh.namespace, connect=job.zenoh.connect,
+                               spawn=False, discover_s=10.0, monitor=False, checkpoint=job.checkpoint,
+                               planner_kw=job.planner_kw)
+    try:
+        link = client.Link(ccfg)
+    except client.PlannerUnavailable as e:
+        return error_result(job, f"zenoh: {e}")
+    try:
+        with client.open_remote_planner(ccfg, link) as planner:
+            result = _as_dict(run_episode(cfg, planner, [stats]))
+            result["config"]["planner"] = planner.final_info()
+    except client.PlannerUnavailable as e:
+        return error_result(job, str(e))
+    finally:
+        link.close()
+    return result
+
+
+def run_job(job: Job) -> dict:
+    """Process-pool entry point: run the episode and write its episode.json."""
+    from bridge.episode import write_episode  # noqa: PLC0415
+
+    result = episode(job)
     write_episode(result, job.path.parent)
     return result
+
+
+@contextlib.contextmanager
+def served_planners(names: list[str], zenoh: ZenohLink, checkpoint: str | None = None,
+                    planner_kw: tuple[tuple[str, object], ...] = (), spawn: bool = True) -> Iterator[list[str]]:
+    """Make sure a planner of every name is alive over Zenoh for the grid: alive ones are used,
+    registered ones that are not alive are started (`p2dbm serve`, stopped at the end).
+    Yields the names it started. PlannerUnavailable (one line) if a name cannot be served."""
+    from bridge import client  # noqa: PLC0415
+
+    link = None
+    spawned: list = []
+    started: list[str] = []
+    try:
+        for name in names:
+            ccfg = client.ClientConfig(planner=name, namespace=zenoh.namespace, connect=zenoh.connect,
+                                       spawn=spawn, monitor=False, checkpoint=checkpoint, planner_kw=planner_kw)
+            if link is None:
+                link = client.Link(ccfg)
+                link.discovery.settle(link.session, link.endpoints)
+            child = client.find_or_spawn(link.session, link.discovery, name, link.namespace, link.endpoints.reachable,
+                                         spawn=spawn, serve_args=ccfg.serve_args())
+            if child is not None:
+                spawned.append(child)
+                started.append(name)
+        yield started
+    finally:
+        for child in spawned:
+            child.stop()
+        if link is not None:
+            link.close()
 
 
 def parse_seeds(spec: str) -> list[int]:
@@ -75,8 +160,13 @@ def parse_seeds(spec: str) -> list[int]:
     return sorted(out)
 
 
-def run_grid(jobs: list[Job], workers: int, progress: bool = True) -> list[dict]:
-    """Run the jobs not finished yet; return every job's result (finished ones read from disk)."""
+def run_grid(jobs: list[Job], workers: int, progress: bool = True, backend: str = "process",
+             ray_address: str | None = None) -> list[dict]:
+    """Run the jobs not finished yet; return every job's result (finished ones read from disk).
+    backend "process": a pool of spawned processes; "ray": one Ray task per episode
+    (`ray.init()` on this machine with `workers` CPUs, or the cluster at `ray_address`)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}; valid: {', '.join(BACKENDS)}")
     todo = [j for j in jobs if not j.path.exists()]
     from tqdm import tqdm  # noqa: PLC0415
 
@@ -90,6 +180,10 @@ def run_grid(jobs: list[Job], workers: int, progress: bool = True) -> list[dict]
         bar.update(1)
         bar.set_postfix({k: tally[k] for k in ("success", "static", "crash") if tally[k]})
 
+    if backend == "ray":
+        _run_ray(todo, workers, ray_address, finished)
+        bar.close()
+        return [json.loads(j.path.read_text()) for j in jobs if j.path.exists()]
     broken = False
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
         futs = [pool.submit(run_job, j) for j in todo]
@@ -106,67 +200,73 @@ def run_grid(jobs: list[Job], workers: int, progress: bool = True) -> list[dict]
                 try:
                     finished(solo.submit(run_job, job).result())
                 except BrokenProcessPool:
-                    finished(_write_episode_error(job, "its worker process died (e.g. SUMO crashed)"))
+                    finished(_write_error(job, "its worker process died (e.g. SUMO crashed)"))
     bar.close()
     return [json.loads(j.path.read_text()) for j in jobs if j.path.exists()]
 
 
-def _write_episode_error(job: Job, detail: str) -> dict:
-    """An episode that could not run (SUMO refused it, or its worker kept dying): outcome error."""
+def _run_ray(todo: list[Job], workers: int, address: str | None, finished) -> None:
+    """One Ray task per episode; this process writes every episode.json as its result arrives
+    (so workers on other machines need no shared folder)."""
+    import ray  # noqa: PLC0415
     from bridge.episode import write_episode  # noqa: PLC0415
 
-    result = {"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "error",
-              "detail": detail, "sim_time_s": 0.0, "distance_m": 0.0, "mean_speed_mps": 0.0, "wall": {}}
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
+        ray.init(log_to_driver=False, configure_logging=False, **kw)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(episode)
+        pending = {task.remote(j): j for j in todo}
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            job = pending.pop(ref)
+            try:
+                result = ray.get(ref)
+            except ray.exceptions.RayError as e:  # the task's process died, or it raised
+                result = error_result(job, f"ray task failed: {str(e).splitlines()[0][:200]}")
+            write_episode(result, job.path.parent)
+            finished(result)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def error_result(job: Job, detail: str) -> dict:
+    """An episode that could not run (SUMO refused it, its worker kept dying, its planner was
+    not reachable): outcome error."""
+    return {"scenario": job.scenario, "seed": job.seed, "planner": job.planner, "outcome": "error",
+            "detail": detail, "sim_time_s": 0.0, "distance_m": 0.0, "mean_speed_mps": 0.0, "wall": {}}
+
+
+def _write_error(job: Job, detail: str) -> dict:
+    from bridge.episode import write_episode  # noqa: PLC0415
+
+    result = error_result(job, detail)
     write_episode(result, job.path.parent)
     return result
 
 
 def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
+    """results.csv (one row per episode), summary.md and summary.png (bridge.summary)."""
+    from bridge.summary import summarize  # noqa: PLC0415
+
     rows = sorted(results, key=lambda r: (r["planner"], r["scenario"], r["seed"]))
     csv_path = out_dir / "results.csv"
     with csv_path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         w.writeheader()
         for r in rows:
-            wall = r.get("wall", {})
+            wall, stats = r.get("wall", {}), r.get("stats") or {}
             w.writerow({"planner": r["planner"], "scenario": r["scenario"], "seed": r["seed"], "outcome": r["outcome"],
                         "sim_time_s": r["sim_time_s"], "distance_m": r["distance_m"],
-                        "mean_speed_mps": r["mean_speed_mps"], "latency_ms_p50": wall.get("latency_ms_p50", ""),
+                        "mean_speed_mps": r["mean_speed_mps"], "min_gap_m": _blank(stats.get("min_gap_m")),
+                        "min_ttc_s": _blank(stats.get("min_ttc_s")),
+                        "latency_ms_p50": wall.get("latency_ms_p50", ""),
                         "latency_ms_p99": wall.get("latency_ms_p99", ""), "detail": r.get("detail", "")})
-    md_path = out_dir / "summary.md"
-    md_path.write_text(summary_markdown(rows))
+    md_path, _, _ = summarize([csv_path], out_dir, title=f"Outcome summary: {out_dir}")
     return csv_path, md_path
 
 
-def _rates(rs: list[dict]) -> dict[str, float]:
-    c = Counter(r["outcome"] for r in rs)
-    n = max(len(rs), 1)
-    rates = {k: 100.0 * c[k] / n for k in RATE_COLUMNS}
-    rates["other"] = 100.0 * sum(v for k, v in c.items() if k not in RATE_COLUMNS) / n
-    return rates
-
-
-def summary_markdown(rows: list[dict]) -> str:
-    by_planner: dict[str, list[dict]] = defaultdict(list)
-    for r in rows:
-        by_planner[r["planner"]].append(r)
-    lines = ["# Outcome summary", "", "Rates in % of episodes. `other` = planner_unavailable or error.", "",
-             "## Overall", "", "| planner | episodes | success | static | crash | offroad | timeout | other | mean speed km/h |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for p, rs in sorted(by_planner.items()):
-        q = _rates(rs)
-        speed = 3.6 * sum(r["mean_speed_mps"] for r in rs) / max(len(rs), 1)
-        lines.append(f"| {p} | {len(rs)} | " + " | ".join(f"{q[k]:.1f}" for k in (*RATE_COLUMNS, "other")) + f" | {speed:.1f} |")
-    scenarios = sorted({r["scenario"] for r in rows})
-    lines += ["", "## Per scenario (success / static / crash %)", "",
-              "| scenario | " + " | ".join(sorted(by_planner)) + " |", "|---|" + "---:|" * len(by_planner)]
-    for s in scenarios:
-        cells = []
-        for p in sorted(by_planner):
-            rs = [r for r in by_planner[p] if r["scenario"] == s]
-            q = _rates(rs)
-            cells.append(f"{q['success']:.0f} / {q['static']:.0f} / {q['crash']:.0f}" if rs else "-")
-        lines.append(f"| {s} | " + " | ".join(cells) + " |")
-    other = [o for o in OUTCOMES if o not in RATE_COLUMNS]
-    lines += ["", f"Outcomes: {', '.join(RATE_COLUMNS)}; also counted under other: {', '.join(other)}, error.", ""]
-    return "\n".join(lines)
+def _blank(v: object) -> object:
+    return "" if v is None else v

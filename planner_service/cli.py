@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("bridge.commands.scenarios", "list the merge scenarios"),
     "run": ("bridge.commands.run", "run one episode (in-process or over Zenoh)"),
     "eval": ("bridge.commands.evaluate", "run a planners x scenarios x seeds grid in parallel"),
+    "summarize": ("bridge.commands.summarize", "the benchmark table (Table I form) and chart from results.csv files"),
     "collect": ("bridge.commands.collect", "collect training scenes from a driver (default data_policy)"),
     "serve": ("planner_service.commands.serve", "host a registered planner over Zenoh"),
     "planners": ("bridge.commands.planners", "list the planners alive on the Zenoh network, with their info"),

@@ -45,6 +45,7 @@ class PDMConfig:
     max_brake_mps2: float = 7.0
     lat_accel_mps2: float = 3.0  # curvature speed cap
     offset_ramp_m: float = 12.0  # a lateral offset is blended in over this distance (at least)
+    behind_m: float = 0.0  # a same-direction agent whose centre is behind the ego's by this much is the one at fault
     path_margin_m: float = 0.3  # a box this close to the ego's corridor is on the path (IDM leader)
     ttc_horizons_s: tuple[float, ...] = (0.5, 1.0)  # TTC check: ego at constant velocity this far
     offroad_margin_m: float = 0.5  # ego centre this far outside every lane = not drivable
@@ -85,6 +86,8 @@ def _centreline(scene: Scene, length_m: float) -> np.ndarray:
     """The route ahead from the ego, resampled every DS_M and extended straight to length_m:
     [M, 3] x, y, yaw (ego frame)."""
     r = scene.route[scene.route_mask].astype(np.float64)
+    ahead = np.nonzero(r[:, 0] > 1.5)[0]  # from the first route point ahead of the ego (none behind it)
+    r = r[ahead[0]:] if len(ahead) else r[:0]
     xy = np.concatenate([[[0.0, 0.0]], r[:, :2]])
     seg = np.hypot(*np.diff(xy, axis=0).T)
     keep = np.concatenate([[True], seg > 1e-3])
@@ -118,6 +121,7 @@ def _offset_paths(base: np.ndarray, offsets: np.ndarray, ramp_m: float) -> tuple
 def _speed_cap(path: np.ndarray, lat_accel: float, ahead_m: float) -> np.ndarray:
     """[O, M]: the curvature speed cap, minimised over the next ahead_m (time to slow down)."""
     kappa = np.abs(np.gradient(path[..., 2], DS_M, axis=-1))
+    kappa[:, : int(3.0 / DS_M)] = 0.0  # the join from the ego to the route is not a curve to slow for
     k = max(1, int(5.0 / DS_M))  # smooth over 5 m
     kernel = np.ones(k) / k
     kappa = np.stack([np.convolve(row, kernel, mode="same") for row in kappa])
@@ -257,7 +261,7 @@ class PDMPlanner(Planner):
             interact = np.zeros(P)
             if N:
                 gap = s_a[po, t] - (st[:, None] + L / 2)  # [P, N]
-                ahead = on[po, t] & (s_a[po, t] + 2 * half_along[po, t] > st[:, None] + L / 2 - 0.5)
+                ahead = on[po, t] & (s_a[po, t] + half_along[po, t] > st[:, None] + L / 2)  # centre ahead of our front
                 gap = np.where(ahead, gap, np.inf)
                 j = gap.argmin(1)
                 g = gap[np.arange(P), j]
@@ -318,10 +322,10 @@ class PDMPlanner(Planner):
         i = np.clip(np.rint(s_p[:, 1:] / (2 * DS_M)).astype(int), 0, off.shape[1] - 1)
         return off[self._po[:, None], i]
 
-    @staticmethod
-    def _at_fault(ego_boxes: np.ndarray, agent_boxes: np.ndarray, agents: np.ndarray, ego_v: np.ndarray,
+    def _at_fault(self, ego_boxes: np.ndarray, agent_boxes: np.ndarray, agents: np.ndarray, ego_v: np.ndarray,
                   static: np.ndarray) -> np.ndarray:
         """ego_boxes [P, T, 5], agent_boxes [T, N, 5] -> bool [P, T]."""
+        behind_m = self.cfg.behind_m
         P, T = ego_boxes.shape[:2]
         out = np.zeros((P, T), bool)
         if len(agents):
@@ -336,7 +340,7 @@ class PDMPlanner(Planner):
                 # an agent closing in from behind, heading the same way, is not the ego's fault
                 ahead = np.cos(e[:, 2]) * dx[p, t, n] + np.sin(e[:, 2]) * dy[p, t, n]
                 rel = np.abs((a[:, 2] - e[:, 2] + math.pi) % (2 * math.pi) - math.pi)
-                hit &= ~((ahead < -e[:, 3] / 4) & (rel < math.pi / 4))
+                hit &= ~((ahead < behind_m) & (rel < math.pi / 4))
                 out[p[hit], t[hit]] = True
         if len(static):
             out |= (boxes_overlap(ego_boxes[:, :, None], static[None, None]) & (ego_v[..., None] >= 0.1)).any(-1)
