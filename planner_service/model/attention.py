@@ -8,17 +8,45 @@ The MLP's last layer is linear, p_ij = W_2 h_ij + b_2 with h_ij of width `rel_hi
 
 Tokens are projected once per token; per pair only an h-wide dot product per head is left
 (DESIGN.md, "Where the cost is"). The memory LayerNorm is applied to u_j (not u_j + p_ij),
-which is what makes the fold exact.
+which is what makes the fold exact. `planner_service.model.naive` computes the unfolded
+formula pair by pair; the tests hold the two equal.
 
-Shapes: B batch, A agents (queries), K modes per agent, M memory slots per agent, T tokens in
-the bank, H heads, Dh head width, h rel_hidden.
+How the work is laid out (it decides the speed on a CPU, not the FLOPs):
+  * the query and its folded relative part (W_k W_2)^T q come out of one matmul, W_q and the
+    fold merged into one weight; 1/sqrt(Dh) is folded in too (a power of two for Dh = 16);
+  * keys and values of a bank row are stored head-major, [H, (k | v), Dh], and one
+    `index_select` gathers every slot of every query straight into the [BA, H, M, 2 Dh]
+    layout the batched matmuls read: no permuted copy of the per-pair tensors;
+  * the relative hiddens h_ij enter the scores by one in-place `baddbmm` and leave the
+    values through the output projection, W_o and W_v W_2 merged into one weight.
+
+Shapes: B batch, A agents (queries), K modes per agent, M memory slots per agent, N bank rows,
+H heads, Dh head width, h rel_hidden, BA = B * A.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass
+class Slots:
+    """What every query attends to, shared by all layers of one forward pass.
+    rows [BA * H * M]: the bank row (head-major) of every slot; hp [BA, M, h] pair hiddens;
+    enc_bias / dec_bias [BA, 1, M]: 0 where attended, -inf where masked."""
+
+    rows: torch.Tensor
+    hp: torch.Tensor
+    enc_bias: torch.Tensor
+    dec_bias: torch.Tensor
+
+    @property
+    def slots(self) -> int:
+        return self.hp.shape[1]
 
 
 class FeedForward(nn.Module):
@@ -34,8 +62,8 @@ class FeedForward(nn.Module):
 class RelPoseCrossAttention(nn.Module):
     """Pre-LN cross-attention of agent queries over their own memory slots.
 
-    `project(tokens)` gives the per-token keys/values of a bank [B, T, D] -> 2 x [B, T, H*Dh]
-    (cacheable for static tokens); `forward` attends with gathered slots and pair hiddens.
+    `project(tokens)` gives the per-token keys and values of a bank [..., D] -> [..., 2D]
+    (head-major, cacheable for static tokens); `forward` attends through `Slots`.
     """
 
     def __init__(self, dim: int, heads: int, rel_w2: nn.Linear, dropout: float):
@@ -46,38 +74,45 @@ class RelPoseCrossAttention(nn.Module):
         self.rel_w2 = [rel_w2]  # shared across layers; a list so it is not registered twice
         self.drop = nn.Dropout(dropout)
 
-    def project(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        u = self.ln_mem(tokens)
-        return self.wk(u), self.wv(u)
+    def project(self, tokens: torch.Tensor) -> torch.Tensor:
+        """tokens [..., D] -> keys and values [..., H * 2 * Dh] (per head: Dh keys, Dh values)."""
+        H, dh, D = self.heads, self.dh, self.dh * self.heads
+        w = torch.stack([self.wk.weight.view(H, dh, D), self.wv.weight.view(H, dh, D)], 1).reshape(2 * D, D)
+        b = torch.stack([self.wk.bias.view(H, dh), self.wv.bias.view(H, dh)], 1).reshape(2 * D)
+        return F.linear(self.ln_mem(tokens), w, b)
 
-    def _folded(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def folded(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> W, b of [q | (W_k W_2)^T q] / sqrt(Dh) (per head), and W, b of the output
+        projection over [o | sum_j a_ij h_ij] (per head), W_v W_2 and W_v b_2 folded in."""
+        H, dh, D = self.heads, self.dh, self.dh * self.heads
         w2 = self.rel_w2[0]
-        fk = (self.wk.weight @ w2.weight).view(self.heads, self.dh, -1)  # [H, Dh, h]
-        fv = (self.wv.weight @ w2.weight).view(self.heads, self.dh, -1)
-        vb = self.wv.weight @ w2.bias  # [D]  W_v b_2, added to every output
-        return fk, fv, vb
+        fk = (self.wk.weight @ w2.weight).view(H, dh, -1)  # [H, Dh, h]
+        fv = (self.wv.weight @ w2.weight).view(H, dh, -1)
+        wq, bq = self.wq.weight.view(H, dh, D), self.wq.bias.view(H, dh)
+        scale = 1.0 / math.sqrt(dh)
+        w_in = torch.cat([wq, torch.einsum("hdr,hdc->hrc", fk, wq)], 1).reshape(-1, D) * scale
+        b_in = torch.cat([bq, torch.einsum("hdr,hd->hr", fk, bq)], 1).reshape(-1) * scale
+        wo = self.wo.weight.view(D, H, dh)
+        w_out = torch.cat([wo, torch.einsum("chd,hdr->chr", wo, fv)], 2).reshape(D, -1)
+        b_out = self.wo.bias + self.wo.weight @ (self.wv.weight @ w2.bias)
+        return w_in, b_in, w_out, b_out
 
-    def forward(self, x: torch.Tensor, kv: tuple[torch.Tensor, torch.Tensor], idx: torch.Tensor,
-                hp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """x [B, A, K, D] queries; kv 2 x [B, T, D] bank projections; idx [B, A, M] slot -> bank
-        row; hp [B, A, M, h] pair hiddens; mask [B, A, M] bool (True = attend). -> [B, A, K, D]."""
+    def forward(self, x: torch.Tensor, bank: torch.Tensor, slots: Slots, bias: torch.Tensor) -> torch.Tensor:
+        """x [B, A, K, D] queries; bank [N, 2D] `project`ed rows; slots of the B*A queries;
+        bias [BA, 1, M] (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
         B, A, K, D = x.shape
-        M, H, dh = idx.shape[-1], self.heads, self.dh
-        fk, fv, vb = self._folded()
-        q = self.wq(self.ln_q(x)).view(B, A, K, H, dh).transpose(2, 3)  # [B, A, H, K, Dh]
-        # row gather on the flattened bank: ~15x faster on CPU than gather() with an expanded index
-        T = kv[0].shape[1]
-        rows = (idx + torch.arange(B, device=idx.device)[:, None, None] * T).reshape(-1)
-        kg = kv[0].reshape(B * T, D).index_select(0, rows).view(B, A, M, H, dh)  # [B, A, M, H, Dh]
-        vg = kv[1].reshape(B * T, D).index_select(0, rows).view(B, A, M, H, dh).transpose(2, 3)  # [B, A, H, M, Dh]
-        qf = torch.einsum("bahkd,hdr->bahkr", q, fk).reshape(B, A, H * K, -1)  # [B, A, H*K, h]
-        s = torch.einsum("bahkd,bamhd->bahkm", q, kg).reshape(B, A, H * K, M) + qf @ hp.transpose(-1, -2)  # [B, A, H*K, M]
-        s = (s / math.sqrt(dh)).masked_fill(~mask[:, :, None, :], float("-inf"))
+        BA, H, dh, M = B * A, self.heads, self.dh, slots.slots
+        w_in, b_in, w_out, b_out = self.folded()
+        qq = F.linear(self.ln_q(x), w_in, b_in).view(BA, K, H, -1).transpose(1, 2).contiguous()  # [BA, H, K, Dh+h]
+        q, qf = qq[..., :dh], qq[..., dh:]
+        g = bank.view(-1, 2 * dh).index_select(0, slots.rows).view(BA, H, M, 2 * dh)  # [BA, H, M, 2 Dh]
+        s = torch.matmul(q, g[..., :dh].transpose(-1, -2)).view(BA, H * K, M)  # [BA, H*K, M]
+        s = s.baddbmm_(qf.reshape(BA, H * K, -1), slots.hp.transpose(-1, -2)).add_(bias)
         a = self.drop(s.softmax(-1))
-        ah = (a @ hp).view(B, A, H, K, -1)  # [B, A, H, K, h]: one h-wide sum per pair and head
-        o = a.view(B, A, H, K, M) @ vg + torch.einsum("bahkr,hdr->bahkd", ah, fv)  # [B, A, H, K, Dh]
-        o = o.transpose(2, 3).reshape(B, A, K, D) + vb
-        return x + self.drop(self.wo(o))
+        o = torch.matmul(a.view(BA, H, K, M), g[..., dh:])  # [BA, H, K, Dh]
+        ah = torch.bmm(a, slots.hp).view(BA, H, K, -1)  # [BA, H, K, h]: one h-wide sum per pair and head
+        o = torch.cat([o, ah], -1).transpose(1, 2).reshape(B, A, K, -1)  # [B, A, K, H*(Dh+h)]
+        return x + self.drop(F.linear(o, w_out, b_out))
 
 
 class CrossBlock(nn.Module):

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from planner_service.model.attention import CrossBlock, FeedForward, RelPoseCrossAttention
+from planner_service.model.attention import CrossBlock, FeedForward, RelPoseCrossAttention, Slots
 from planner_service.model.config import FeatureConfig, ModelConfig
 
 CONTEXT = ("road", "lights", "stops", "peds", "route")
@@ -34,7 +34,7 @@ TYPE_INPUTS = {"ego": 4, "veh": 4, "road": 6, "lights": 5, "stops": 2, "peds": 3
 class Context:
     """Static tokens of a scene, embedded and projected once (per replan).
     poses [Bc, Tc, 3], valid [Bc, Tc], kind [Tc]; sizes: tokens per CONTEXT block;
-    enc_kv / dec_kv: per layer, (keys, values) [Bc, Tc, D]."""
+    enc_kv / dec_kv: per layer, keys and values [Bc, Tc, 2D] (`RelPoseCrossAttention.project`)."""
 
     poses: torch.Tensor
     valid: torch.Tensor
@@ -120,41 +120,66 @@ class P2DBM(nn.Module):
                        [layer.project(tok) for layer in self.dec_attn])
 
     # ---- per-agent memory slots: which tokens, their pair hiddens, masks ----
-    def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context):
-        """-> idx [B, A, M] (rows of the bank [veh | context]), hp [B, A, M, h], enc/dec masks."""
+    def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context) -> Slots:
+        """Slots of every agent: all A vehicles, its `road_neighbours` nearest road points,
+        then every light, stop, pedestrian and route token (M = A + k + the rest).
+        Bank rows: vehicle j of batch row b is b*A + j; context token c of scene bc is
+        B*A + bc*Tc + c (bc = 0 when one context serves all B rollouts)."""
         B, A = veh.shape[:2]
+        dev = veh.device
+        Bc, Tc = ctx.poses.shape[:2]
         R = ctx.sizes["road"]
-        cpose, cvalid = ctx.poses.expand(B, -1, -1), ctx.valid.expand(B, -1)
         k = min(self.fc.road_neighbours, R)
+        cpose, cvalid = ctx.poses.expand(B, -1, -1), ctx.valid.expand(B, -1)
         d_road = torch.cdist(veh[..., :2], cpose[:, :R, :2])  # [B, A, R]
         d_road = d_road.masked_fill(~cvalid[:, None, :R], float("inf"))
         road_idx = d_road.topk(k, dim=-1, largest=False).indices  # [B, A, k]
-        rest = torch.arange(R, cpose.shape[1], device=veh.device)
-        ar = torch.arange(A, device=veh.device)
-        idx = torch.cat([ar.expand(B, A, A), A + road_idx, (A + rest).expand(B, A, -1)], -1)
-        bank_pose = torch.cat([veh[..., :3], cpose], 1)  # [B, T, 3]
-        bank_valid = torch.cat([vmask, cvalid], 1)
-        bi = torch.arange(B, device=veh.device)[:, None, None]
-        pose, valid = bank_pose[bi, idx], bank_valid[bi, idx]  # [B, A, M, 3], [B, A, M]
-        kind = torch.cat([torch.zeros(A, dtype=torch.long, device=veh.device), ctx.kind])
-        kind = kind[idx]  # [B, A, M]
+        n_rest = Tc - R
+        bi = torch.arange(B, device=dev)[:, None, None]
+        pose = torch.cat([veh[:, None, :, :3].expand(B, A, A, 3), cpose[bi, road_idx],
+                          cpose[:, None, R:].expand(B, A, n_rest, 3)], 2)  # [B, A, M, 3]
+        valid = torch.cat([vmask[:, None].expand(B, A, A), cvalid[bi, road_idx],
+                           cvalid[:, None, R:].expand(B, A, n_rest)], 2)  # [B, A, M]
+        kind = torch.cat([torch.zeros(A, dtype=torch.long, device=dev), torch.full((k,), KINDS.index("road"), dtype=torch.long, device=dev), ctx.kind[R:]])  # [M]
         # j's pose in i's frame (x, y in units of scale_m)
         xi, yi, ti = (veh[..., c, None] for c in range(3))
         dx, dy = pose[..., 0] - xi, pose[..., 1] - yi
         c, s = torch.cos(ti), torch.sin(ti)
         x_ij, y_ij, th = c * dx + s * dy, -s * dx + c * dy, pose[..., 2] - ti
-        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)
-        hp = F.relu(self.rel_w1(torch.cat([rel, F.one_hot(kind, len(KINDS)).to(rel.dtype)], -1)))
+        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, A, M, 4]
+        w1 = self.rel_w1.weight  # [h, 4 + kinds]: the one-hot type column is a bias per slot
+        hp = F.relu(F.linear(rel, w1[:, :4], self.rel_w1.bias) + w1[:, 4:].T[kind])  # [B, A, M, h]
         near = x_ij.square() + y_ij.square() <= (self.fc.radius_m / self.fc.scale_m) ** 2
         base = valid & near
-        is_route = kind == KINDS.index("route")
-        is_ego = (ar == 0)[None, :, None]
+        is_route = (kind == KINDS.index("route"))[None, None]
+        is_ego = (torch.arange(A, device=dev) == 0)[None, :, None]
         enc_route = is_ego if self.cfg.route_in_encoder else torch.zeros_like(is_ego)
         enc_mask, dec_mask = base & (~is_route | enc_route), base & (~is_route | is_ego)
         # a query with nothing to attend to (padding) attends to everything: no NaN
         enc_mask = enc_mask | ~enc_mask.any(-1, keepdim=True)
         dec_mask = dec_mask | ~dec_mask.any(-1, keepdim=True)
-        return idx, hp, enc_mask, dec_mask
+        # bank rows, then head-major rows of the [N * H, 2 Dh] view of the bank
+        ctx_row = B * A + (torch.arange(B, device=dev) * Tc if Bc > 1 else torch.zeros(B, dtype=torch.long, device=dev))
+        rows = torch.cat([(torch.arange(B, device=dev) * A)[:, None, None] + torch.arange(A, device=dev).expand(B, A, A),
+                          ctx_row[:, None, None] + road_idx,
+                          (ctx_row[:, None, None] + R + torch.arange(n_rest, device=dev)).expand(B, A, n_rest)], 2)
+        H = self.cfg.heads
+        rows = (rows[:, :, None, :] * H + torch.arange(H, device=dev)[:, None]).reshape(-1)  # [B*A*H*M]
+        M = rows.numel() // (B * A * H)
+        bias = lambda m: torch.zeros(B * A, 1, M, device=dev).masked_fill_(~m.view(B * A, 1, M), float("-inf"))  # noqa: E731
+        return Slots(rows, hp.reshape(B * A, M, -1), bias(enc_mask), bias(dec_mask))
+
+    @staticmethod
+    def _bank(veh_kv: torch.Tensor, ctx_kv: torch.Tensor) -> torch.Tensor:
+        """[B, A, 2D] vehicle rows + [Bc, Tc, 2D] context rows -> the bank [B*A + Bc*Tc, 2D]."""
+        return torch.cat([veh_kv.reshape(-1, veh_kv.shape[-1]), ctx_kv.reshape(-1, ctx_kv.shape[-1])])
+
+    def _encode(self, veh: torch.Tensor, slots: Slots, ctx: Context) -> torch.Tensor:
+        """-> the agents' encodings [B, A, D]."""
+        x = self._agents(veh)[:, :, None]  # [B, A, 1, D]
+        for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
+            x = ff(attn(x, self._bank(attn.project(x[:, :, 0]), ctx.enc_kv[l]), slots, slots.enc_bias))
+        return x[:, :, 0]
 
     def _agents(self, veh: torch.Tensor) -> torch.Tensor:
         x = veh[..., 3:]
@@ -183,12 +208,8 @@ class P2DBM(nn.Module):
         ctx = context if context is not None else self.encode_context(batch)
         veh, vmask = batch["veh"], batch["veh_mask"]
         B, A = veh.shape[:2]
-        idx, hp, enc_mask, dec_mask = self._slots(veh, vmask, ctx)
-        x = self._agents(veh)[:, :, None]  # [B, A, 1, D]
-        for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
-            kv = self._bank(attn.project(x[:, :, 0]), ctx.enc_kv[l], B)
-            x = ff(attn(x, kv, idx, hp, enc_mask))
-        enc = x[:, :, 0]  # [B, A, D]
+        slots = self._slots(veh, vmask, ctx)
+        enc = self._encode(veh, slots, ctx)  # [B, A, D]
         post = None
         if cfg.variant == "cvae":
             if z is None:
@@ -199,20 +220,44 @@ class P2DBM(nn.Module):
                     z = torch.randn(B, A, num_samples, cfg.latent, device=veh.device)
             q = enc[:, :, None] + self.z_proj(z)
         else:
-            anchors = torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)
-            q = enc[:, :, None] + anchors  # [B, A, K, D]
+            q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
         K = q.shape[2]
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
-            kv = self._bank(attn.project(enc), ctx.dec_kv[l], B)
-            q = attn(q, kv, idx, hp, dec_mask)
+            q = attn(q, self._bank(attn.project(enc), ctx.dec_kv[l]), slots, slots.dec_bias)
             q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)  # modes of one vehicle only
         mean, std = self._trajectories(self.traj_head(q).view(B, A, K, cfg.horizon, 8))
         logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
 
-    @staticmethod
-    def _bank(veh_kv: tuple, ctx_kv: tuple, B: int) -> tuple[torch.Tensor, torch.Tensor]:
-        return tuple(torch.cat([v, c.expand(B, -1, -1)], 1) for v, c in zip(veh_kv, ctx_kv))
+    def _anchors(self, A: int) -> torch.Tensor:
+        return torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)  # [A, K, D]
+
+    @torch.inference_mode()
+    def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, z: torch.Tensor) -> torch.Tensor:
+        """The closed-loop planner's per-step pass: the first predicted step (0.5 s) of mode
+        z[b, a] of every vehicle, i.e. `forward(dict(feats, veh=veh, veh_mask=vmask),
+        context=ctx).mean[b, a, z[b, a], 0]`, without the work nobody reads: the last decoder
+        layer's self-attention query, output and feed-forward run for mode z only (its keys
+        and values still see all K modes), the trajectory head for the first step's mean only,
+        no mode logits, no stds. Multimodal models in eval mode.
+
+        veh [B, A, 7], vmask [B, A] (the rollouts' current states), ctx from `encode_context`
+        of the planned scene, z [B, A] long -> [B, A, 4] (dx, dy, dyaw, dspeed in each
+        vehicle's current frame, featurizer units)."""
+        if self.training or self.cfg.variant == "cvae":
+            raise ValueError("rollout_step needs a multimodal or unimodal model in eval mode")
+        B, A = veh.shape[:2]
+        slots = self._slots(veh, vmask, ctx)
+        enc = self._encode(veh, slots, ctx)
+        q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
+        K, last = q.shape[2], len(self.dec_attn) - 1
+        for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
+            q = attn(q, self._bank(attn.project(enc), ctx.dec_kv[l]), slots, slots.dec_bias)
+            if l < last:
+                q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)
+        x = _self_attend_one(self.dec_self[last], q.reshape(B * A, K, -1), z.reshape(-1))  # [BA, D]
+        ln, lin = self.traj_head
+        return F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, A, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
 
     def _trajectories(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-step deltas in the previous predicted waypoint's frame -> poses in the vehicle's
@@ -225,6 +270,22 @@ class P2DBM(nn.Module):
         y = (s * d[..., 0] + c * d[..., 1]).cumsum(-1)
         mean = torch.stack([x, y, yaw, d[..., 3].cumsum(-1)], -1)
         return mean, self.cfg.std_min + log_std.clamp(-7.0, 5.0).exp()
+
+
+def _self_attend_one(layer: nn.TransformerEncoderLayer, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """A pre-LN nn.TransformerEncoderLayer over the K modes of x [N, K, D], evaluated for the
+    query of mode z [N] only (keys and values from all K) -> the output row [N, D] of mode z."""
+    N, K, D = x.shape
+    mha = layer.self_attn
+    H = mha.num_heads
+    h = layer.norm1(x)
+    w, b = mha.in_proj_weight, mha.in_proj_bias
+    kv = F.linear(h, w[D:], b[D:]).view(N, K, 2, H, D // H)  # [N, K, 2, H, Dh]
+    rows = torch.arange(N, device=x.device)
+    q = F.linear(h[rows, z], w[:D], b[:D]).view(N, H, 1, D // H)
+    o = F.scaled_dot_product_attention(q, kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2))  # [N, H, 1, Dh]
+    y = x[rows, z] + mha.out_proj(o.reshape(N, D))
+    return y + layer.linear2(layer.activation(layer.linear1(layer.norm2(y))))
 
 
 def count_parameters(model: nn.Module) -> int:
