@@ -168,16 +168,14 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     vmask = f["veh_mask"].expand(B, -1)
     veh = f["veh"].expand(B, -1, -1).clone()
     ai = torch.arange(A)[None].expand(B, A)
-    bi = torch.arange(B)[:, None]
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
     cv_step = step_s / model.fc.scale_m
     out = []
     for t in range(steps):
         if t == 0:
             delta = future[:, :, 0]  # the shared t = 0 pass
-        elif others == "reactive":
-            pred = model(dict(f, veh=veh, veh_mask=vmask), context=fc.ctx)
-            delta = pred.mean[bi, ai, cand.z, 0]
+        elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
+            delta = model.rollout_step(veh, vmask, fc.ctx, cand.z)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
