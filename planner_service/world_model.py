@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -159,3 +160,45 @@ def route_progress_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.
     foot = a + u[..., None] * ab
     i = (ego_xy_m[:, None] - foot).norm(dim=-1).argmin(-1)  # [B]
     return s0[i] + u.gather(1, i[:, None])[:, 0] * L[i]
+
+
+@dataclass
+class Judge:
+    """The world model's verdict on rolled-out states of one planned scene: what stays fixed
+    over the replan (route, road, pedestrians at t = 0) and the two questions asked of every new
+    state veh [B, A, 7] at step t (its time is (t + 1) * step_s): collided, and the reward."""
+
+    route_xy_m: torch.Tensor  # [Q, 2]
+    road: torch.Tensor  # [R, 4] x_m, y_m, yaw_rad, lane_width_m
+    peds_m: torch.Tensor | None  # [P, 6] or None
+    scale: float
+    step_s: float
+    rc: RewardConfig
+
+    @classmethod
+    def of(cls, scene: Any, scale: float, step_s: float, rc: RewardConfig) -> "Judge":
+        peds = scene.pedestrians[scene.pedestrians_mask]
+        return cls(torch.as_tensor(scene.route[scene.route_mask, :2].astype("float32")),
+                   torch.as_tensor(scene.road[scene.road_mask][:, :4].astype("float32")),
+                   torch.as_tensor(peds.astype("float32")) if len(peds) else None, scale, step_s, rc)
+
+    def collided(self, veh: torch.Tensor, vmask: torch.Tensor, t: int) -> torch.Tensor:
+        """[B] a collision with a vehicle or pedestrian, or the ego off the road."""
+        _, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
+        return coll | pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale)
+
+    def progress_m(self, veh: torch.Tensor) -> torch.Tensor:
+        return route_progress_m(veh[:, 0, :2] * self.scale, self.route_xy_m)
+
+    def reward(self, veh: torch.Tensor, vmask: torch.Tensor, t: int, progress_prev_m: torch.Tensor | None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """-> (reward [B] without the collision term, collided [B], progress along the route [B]
+        (None unless rc.progress))."""
+        r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
+        coll = coll | pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale)
+        s = None
+        if self.rc.progress:
+            s = self.progress_m(veh)
+            v_lim = (veh[:, 0, 6] * self.scale).clamp_min(1.0)
+            r = r + self.rc.progress * ((s - progress_prev_m) / (v_lim * self.step_s)).clamp(-1.0, 1.0)
+        return r, coll, s

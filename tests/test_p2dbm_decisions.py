@@ -16,7 +16,7 @@ from planner_service.model.network import Prediction  # noqa: E402
 from planner_service.planners import p2dbm  # noqa: E402
 from planner_service.planners.p2dbm import P2DBMConfig  # noqa: E402
 from planner_service.wire import CAPS, empty_scene  # noqa: E402
-from planner_service.world_model import RewardConfig  # noqa: E402
+from planner_service.world_model import Judge, RewardConfig  # noqa: E402
 
 FC = FeatureConfig()
 
@@ -74,7 +74,7 @@ def search(model, cfg):
     cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
     states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s)
     vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
-    returns = p2dbm.score(states, vmask, scene, FC.scale_m, FC.step_s, RewardConfig())
+    returns = p2dbm.score(states, vmask, Judge.of(scene, FC.scale_m, FC.step_s, RewardConfig()))
     return p2dbm.select(returns, cand.samples)
 
 

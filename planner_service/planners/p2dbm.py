@@ -48,6 +48,7 @@ class P2DBMConfig:
     proposals: bool = False  # route-following proposals are candidates (ours)
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
+    prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     threads: int = 0  # torch threads (0 = leave torch's default)
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
@@ -157,8 +158,11 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
     return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N)
 
 
-def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float) -> Any:
-    """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame)."""
+def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
+             judge: Any = None) -> Any:
+    """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame).
+    With a `judge`, a rollout that has collided leaves the model's batch (exact: nothing after
+    its collision counts); its later states repeat its last one."""
     import torch
 
     from planner_service.world_model import advance, constant_velocity_step, replay_step
@@ -170,46 +174,42 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     ai = torch.arange(A)[None].expand(B, A)
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
     cv_step = step_s / model.fc.scale_m
+    alive = torch.ones(B, dtype=torch.bool)
     out = []
     for t in range(steps):
         if t == 0:
             delta = future[:, :, 0]  # the shared t = 0 pass
         elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
-            delta = model.rollout_step(veh, vmask, fc.ctx, cand.z)
+            delta = torch.zeros(B, A, 4)
+            if alive.all():
+                delta = model.rollout_step(veh, vmask, fc.ctx, cand.z)
+            elif alive.any():
+                delta[alive] = model.rollout_step(veh[alive], vmask[alive], fc.ctx, cand.z[alive])
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
-        veh = advance(veh, delta * vmask[..., None])
-        veh[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
+        nxt = advance(veh, delta * vmask[..., None])
+        nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
+        veh = torch.where(alive[:, None, None], nxt, veh)
         out.append(veh)
+        if judge is not None:
+            alive = alive & ~judge.collided(veh, vmask, t)
     return torch.stack(out)
 
 
-def score(states: Any, vmask: Any, scene: Scene, scale: float, step_s: float, rc: Any) -> Any:
+def score(states: Any, vmask: Any, judge: Any) -> Any:
     """-> discounted return [B] of every rollout; a collision (or leaving the road) costs
     rc.collision once and ends the rollout's reward."""
     import torch
 
-    from planner_service.world_model import pedestrian_hits, route_progress_m, step_reward
-
-    route_xy = torch.as_tensor(scene.route[scene.route_mask, :2].astype(np.float32))
-    road = torch.as_tensor(scene.road[scene.road_mask][:, :4].astype(np.float32))
-    peds = scene.pedestrians[scene.pedestrians_mask]
-    peds = torch.as_tensor(peds.astype(np.float32)) if len(peds) else None
+    rc = judge.rc
     T, B = states.shape[:2]
     ret = torch.zeros(B)
     done = torch.zeros(B, dtype=torch.bool)
-    s_prev = torch.zeros(B) + (route_progress_m(torch.zeros(1, 2), route_xy) if rc.progress else 0.0)
+    s_prev = judge.progress_m(torch.zeros(1, 1, 7)).expand(B) if rc.progress else None
     for t in range(T):
-        veh = states[t]
-        r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)
-        coll = coll | pedestrian_hits(veh[:, 0], peds, (t + 1) * step_s, scale)
-        if rc.progress:
-            s = route_progress_m(veh[:, 0, :2] * scale, route_xy)
-            v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
-            r = r + rc.progress * ((s - s_prev) / (v_lim * step_s)).clamp(-1.0, 1.0)
-            s_prev = s
+        r, coll, s_prev = judge.reward(states[t], vmask, t, s_prev)
         new = coll & ~done
         ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
         done |= coll
@@ -264,15 +264,18 @@ class P2DBMPlanner(Planner):
         """One replan: -> (the chosen candidate, values [C] (mean discounted return per ego
         candidate), the candidates' ego trajectories [C, L, 4] (metres, ego frame: x, y, yaw,
         speed; L = max(T, the model's horizon)))."""
+        from planner_service.world_model import Judge
+
         cfg, scale, step_s = self.cfg, self.model.fc.scale_m, self.step_s
         # replayed forecasts end at the model's horizon
         steps = cfg.plan_steps if cfg.others == "reactive" else min(cfg.plan_steps, self.model.fc.horizon)
         with self._torch.inference_mode():
             fc = forecast(self.model, scene)  # 1.
             cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
-            states = simulate(self.model, fc, cand, steps, cfg.others, step_s)  # 3.
+            judge = Judge.of(scene, scale, step_s, self.reward)
+            states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None)  # 3.
             vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
-            returns = score(states, vmask, scene, scale, step_s, self.reward)  # 4.
+            returns = score(states, vmask, judge)  # 4.
             best, values = select(returns, cand.samples)  # 5.
         return best, values, cand.plans
 
