@@ -318,20 +318,27 @@ class P2DBMPlanner(Planner):
                       compute_ms=(time.perf_counter() - t0) * 1e3)
 
 
+# The benchmark's settings (results/benchmark/): N = 4 samples per candidate and a replan every
+# 0.5 s (the model's step), holding the plan in between, so that the 200-episode grid fits this
+# CPU. The paper's: --planner-kw samples=8 --planner-kw replan_every=1.
+BENCHMARK = {"samples": 4, "replan_every": 5}
+
+
 @register("p2dbm")
 def _p2dbm(**kw: Any) -> Planner:
-    return P2DBMPlanner(**kw)
+    """The paper's planner: the K learned ego modes, the reactive learned others."""
+    return P2DBMPlanner(**{**BENCHMARK, **kw})
 
 
 @register("open_loop")
 def _open_loop(**kw: Any) -> Planner:
     """The open-loop planning baseline (reference 5): same search, but every vehicle replays
     its t = 0 forecast and nobody reacts to anybody during planning."""
-    return P2DBMPlanner(name="open_loop", **{"others": "open_loop", **kw})
+    return P2DBMPlanner(name="open_loop", **{**BENCHMARK, "others": "open_loop", **kw})
 
 
 @register("p2dbm_route")
 def _p2dbm_route(**kw: Any) -> Planner:
     """Ours, beyond the paper: route-following proposals rolled out against the learned,
-    reactive others (issue 7's study: the learned ego modes are the wrong candidate set)."""
-    return P2DBMPlanner(name="p2dbm_route", **{"proposals": True, "learned_modes": False, **kw})
+    reactive others (the learned ego modes are the wrong candidate set on this suite)."""
+    return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False, **kw})
