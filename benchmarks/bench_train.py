@@ -3,7 +3,8 @@
     python benchmarks/bench_train.py [--data DIR] [--threads 2] [--steps 10]
 
 Without --data it uses synthetic scenes (tests/synthetic.py). Prints p50 / p90 step time and
-samples/s per preset (forward + backward + AdamW step, batch of the preset)."""
+samples/s per preset and batching (forward + backward + AdamW step, batch of the preset), for
+random batches and for the training loop's batches of similar scene size (`--batching`)."""
 from __future__ import annotations
 
 import argparse
@@ -23,6 +24,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--presets", default="cpu,paper")
+    ap.add_argument("--batching", default="random,bucket",
+                    help="random batches and/or the training loop's batches of similar scene size")
     args = ap.parse_args()
     import torch
 
@@ -30,7 +33,7 @@ def main() -> None:
     from planner_service.model.config import preset
     from planner_service.model.features import to_tensors
     from planner_service.model.network import P2DBM, count_parameters, decay_groups
-    from planner_service.train import forward_loss
+    from planner_service.train import epoch_batches, forward_loss
 
     torch.set_num_threads(args.threads)
     data = args.data
@@ -41,26 +44,31 @@ def main() -> None:
     for name in args.presets.split(","):
         p = preset(name)
         store = Store(ensure_store(data, p.features, progress=False), "train")
-        model = P2DBM(p.model, p.features).train()
-        opt = torch.optim.AdamW(decay_groups(model, 0.1), lr=1e-4)
-        rng = np.random.default_rng(0)
+        n_veh = np.asarray(store.fields["veh_mask"]).sum(1)
         bs = p.train.batch_size
-        times, n_veh = [], []
-        for i in range(args.steps + 2):
-            b = to_tensors(store.batch(rng.choice(len(store), size=min(bs, len(store)), replace=False)))
-            t = time.perf_counter()
-            _, (l, _) = forward_loss(model, b, 0.01)
-            opt.zero_grad()
-            l.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            opt.step()
-            if i >= 2:  # warm-up
-                times.append(time.perf_counter() - t)
-                n_veh.append(int(b["veh_mask"].sum(1).float().mean()))
-        t50, t90 = np.percentile(times, 50), np.percentile(times, 90)
-        print(f"{name}: {count_parameters(model):,} params, batch {bs}, {args.threads} threads, "
-              f"~{np.mean(n_veh):.0f} vehicles/scene: step p50 {t50 * 1e3:.0f} ms, p90 {t90 * 1e3:.0f} ms, "
-              f"{bs / t50:.0f} samples/s")
+        for batching in args.batching.split(","):
+            torch.manual_seed(0)
+            model = P2DBM(p.model, p.features).train()
+            opt = torch.optim.AdamW(decay_groups(model, 0.1), lr=1e-4)
+            rng = np.random.default_rng(0)
+            batches = epoch_batches(rng.permutation(len(store)), n_veh, bs, rng, batching == "bucket")
+            times, n_veh_b, n_samples = [], [], []
+            for i in range(min(args.steps + 2, len(batches))):
+                b = to_tensors(store.batch(batches[i]))
+                t = time.perf_counter()
+                _, (l, _) = forward_loss(model, b, 0.01)
+                opt.zero_grad()
+                l.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+                opt.step()
+                if i >= 2:  # warm-up
+                    times.append(time.perf_counter() - t)
+                    n_veh_b.append(int(b["veh_mask"].sum(1).float().mean()))
+                    n_samples.append(len(batches[i]))
+            t50, t90 = np.percentile(times, 50), np.percentile(times, 90)
+            print(f"{name} ({batching} batches): {count_parameters(model):,} params, batch {bs}, {args.threads} threads, "
+                  f"~{np.mean(n_veh_b):.0f} vehicles/scene: step p50 {t50 * 1e3:.0f} ms, p90 {t90 * 1e3:.0f} ms, "
+                  f"{sum(n_samples) / sum(times):.0f} samples/s (total samples / total step time)")
 
 
 if __name__ == "__main__":

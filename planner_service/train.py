@@ -25,6 +25,26 @@ from planner_service.model.loss import METRICS, loss, metric_sums
 from planner_service.model.network import P2DBM, count_parameters, decay_groups
 
 EVAL_SAMPLES = 8  # cvae: latents drawn from the prior for the K = 8 metrics
+BUCKET_BATCHES = 16
+"""Batching by scene size: each run of 16 batches of the shuffled order is sorted by vehicle
+count before it is cut into batches (then the batches are shuffled), so a batch pads to the
+size of similar scenes (`to_tensors` trims to the longest): about half the attention work of
+random batches on route-aware data, and every sample is still seen once per epoch."""
+
+
+def epoch_batches(order: np.ndarray, n_veh: np.ndarray, batch_size: int, rng: np.random.Generator,
+                  bucket: bool = True) -> list[np.ndarray]:
+    """One epoch's batches (sample indices) from an already shuffled `order`. n_veh [N]: valid
+    vehicles per sample (the sort key). Deterministic given rng's state."""
+    if not bucket:
+        return [order[s : s + batch_size] for s in range(0, len(order), batch_size)]
+    chunk = batch_size * BUCKET_BATCHES
+    batches = []
+    for c in range(0, len(order), chunk):
+        part = order[c : c + chunk]
+        part = part[np.argsort(n_veh[part], kind="stable")]
+        batches += [part[s : s + batch_size] for s in range(0, len(part), batch_size)]
+    return [batches[i] for i in rng.permutation(len(batches))]
 
 
 def forward_loss(model: P2DBM, batch: dict, kl_weight: float):
@@ -129,10 +149,11 @@ def resume_preset(path: Path, epochs: int | None = None) -> tuple[Preset, str, d
     return p, meta["preset"], meta
 
 
+
 def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_samples: int | None = None,
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
           extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
-          init: Path | None = None, stop_after_steps: int | None = None) -> dict[str, Any]:
+          init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True) -> dict[str, Any]:
     """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
     (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
     and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
@@ -147,6 +168,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     subset = rng.permutation(len(tr))[:max_samples] if max_samples else None
     n_train = len(tr) if subset is None else len(subset)
     base_order = np.arange(len(tr)) if subset is None else subset
+    n_veh = np.asarray(tr.fields["veh_mask"]).sum(1)
     model = P2DBM(preset.model, preset.features)
     opt = torch.optim.AdamW(decay_groups(model, tc.weight_decay), lr=tc.lr, betas=tc.betas)
     per_epoch = math.ceil(n_train / tc.batch_size)
@@ -154,7 +176,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)))
     out = Path(out)
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
-    meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc),
+    meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc), "bucket": bucket,
             "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir), "store": str(store_dir or ""),
                      "train_samples": n_train, "val_samples": len(va), "max_samples": max_samples},
             "git_commit": checkpoint.git_commit(), "params": count_parameters(model), **(extra_meta or {})}
@@ -174,6 +196,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         meta["resumed"] = old["meta"].get("resumed", []) + [{"at_step": prog.global_step,
                                                              "command": (extra_meta or {}).get("command", "?")}]
         meta["init"] = old["meta"].get("init")
+        bucket = meta["bucket"] = old["meta"].get("bucket", False)
         meta.update({k: old["meta"][k] for k in ("epochs_done", "wall_s", "final") if k in old["meta"]})
     elif init is not None:
         src, src_meta = checkpoint.load(init)
@@ -191,15 +214,15 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         if prog.epoch_rng is None:
             prog.epoch_rng = rng.bit_generator.state
         rng.bit_generator.state = prog.epoch_rng
-        order = rng.permutation(base_order)
+        batches = epoch_batches(rng.permutation(base_order), n_veh, tc.batch_size, rng, bucket)
         model.train()
         te = time.time() - prog.epoch_s
-        bar = tqdm(range(prog.step * tc.batch_size, n_train, tc.batch_size), total=per_epoch, initial=prog.step,
+        bar = tqdm(batches[prog.step :], total=per_epoch, initial=prog.step,
                    desc=f"epoch {epoch}/{tc.epochs}", disable=not progress, unit="batch")
-        for s in bar:
+        for idx in bar:
             if stop_after_steps is not None and done_this_call >= stop_after_steps:
                 return meta
-            b = to_tensors(tr.batch(order[s : s + tc.batch_size]))
+            b = to_tensors(tr.batch(idx))
             _, (l, parts) = forward_loss(model, b, tc.kl_weight)
             if not torch.isfinite(l):
                 raise FloatingPointError(f"non-finite loss at epoch {epoch}: {parts}")

@@ -104,7 +104,8 @@ def test_cli_train_eval_and_il_planner(tmp_path):
     assert out.is_file() and out.with_suffix(".csv").is_file() and out.with_suffix(".png").is_file()
     r = run("forecast-eval", "--checkpoint", str(out), "--data", str(data), "--threads", "1")
     assert r.returncode == 0, r.stderr
-    assert "constant velocity" in r.stdout and "minFDE@8" in r.stdout
+    assert "constant velocity" in r.stdout and "minFDE@8" in r.stdout and "ego minFDE@8" in r.stdout
+    assert "| synthetic |" in r.stdout and "most likely ego mode" in r.stdout  # route following per scenario
     r = run("forecast-eval", "--checkpoint", str(tmp_path / "nope.pt"), "--data", str(data))
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
 

@@ -9,7 +9,7 @@ from planner_service.model.config import PRESETS, VARIANTS
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
-                "route_encoder")
+                "route_encoder", "no_bucket")
 """Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
 
 
@@ -29,6 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route-points", type=int, help="route tokens the ego sees (default 4)")
     p.add_argument("--route-stride", type=int, help="every N-th 2 m route point (default 5: 10 m apart)")
     p.add_argument("--route-encoder", action="store_true", help="the ego also attends to the route in the encoder")
+    p.add_argument("--no-bucket", action="store_true", help="random batches (default: batches of similar scene size)")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
@@ -82,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         meta = train(data, out, p, preset_name, max_samples=max_samples, store_dir=args.store,
                      progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
-                     save_every=args.save_every, init=args.init,
+                     save_every=args.save_every, init=args.init, bucket=not args.no_bucket,
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
     except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None
