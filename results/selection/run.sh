@@ -18,3 +18,8 @@ row route_ff_progress p2dbm_route "${kw[@]}" --planner-kw progress=1.0
 row route_ff_learned p2dbm_route "${kw[@]}" --planner-kw learned_modes=true
 row route_ff_lateral p2dbm_route "${kw[@]}" --planner-kw lateral_offsets_m=-3.2,0,3.2
 row p2dbm_ff p2dbm "${kw[@]}"
+# ablations of the route-anchored planner (same 30 episodes)
+row route_ff_cv p2dbm_route "${kw[@]}" --planner-kw others=constant_velocity
+row route_ff_open p2dbm_route "${kw[@]}" --planner-kw others=open_loop
+row route_ff_n2 p2dbm_route --planner-kw replan_every=5 --planner-kw samples=2 --planner-kw threads=1
+row route_ff_replan10 p2dbm_route --planner-kw replan_every=10 --planner-kw samples=4 --planner-kw threads=1
