@@ -3,7 +3,7 @@
 # 10 scenarios x 3 seeds = 30 episodes per row, CPU, 2 workers, 1 torch thread each,
 # replan every 0.5 s, N = 4. Each row: results/selection/<row>/results.csv and summary.md.
 # Row `route_noff` ran with this script's first version (`row route p2dbm_route "${kw[@]}"`) at
-# commit 754a482, before the PID stage's plan feed-forward reached the episode loop: it is the
+# commits 8bace77-754a482 (the same search), before the PID stage's plan feed-forward reached the episode loop: it is the
 # feed-forward-off row. Every row below has the feed-forward.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
