@@ -168,7 +168,8 @@ def _loop(cfg, scen, planner, hooks, world: SumoWorld, roadmap: RoadMap, route, 
                 break
             latencies.append((time.perf_counter() - t0) * 1e3)
             _call(hooks, "on_target", scene, target)
-            accel, steer = pid.control(ego, target.x_m, target.y_m, target.yaw_rad, target.speed_mps, dt)
+            accel, steer = pid.control(ego, target.x_m, target.y_m, target.yaw_rad, target.speed_mps, dt,
+                                       has_plan=len(target.plan) > 0)
             new = step_bicycle(ego, accel, steer, dt, p)
             distance += math.hypot(new.x_m - ego.x_m, new.y_m - ego.y_m)
             ego = new
