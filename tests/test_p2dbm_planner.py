@@ -1,5 +1,6 @@
 """The closed-loop planner on synthetic scenes with a tiny random checkpoint (no SUMO)."""
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +74,28 @@ def test_needs_a_multimodal_checkpoint(tmp_path):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="not found"):
         planners.make("p2dbm", checkpoint=tmp_path / "nope.pt")
+
+
+def _recorded_scenes(n):
+    import msgpack
+
+    from planner_service.wire import decode_scene
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "dense_scenes.msgpack"
+    sets = msgpack.unpackb(path.read_bytes())["sets"]
+    return [decode_scene(b) for b in sets["suite"][:n]]
+
+
+@pytest.mark.parametrize("name", ["p2dbm", "p2dbm_route"])
+def test_pruning_collided_rollouts_is_exact_on_recorded_scenes(name):
+    """Dropping collided rollouts from the model's batch changes no value (recorded dense SUMO
+    scenes, the shipped checkpoint)."""
+    out = {}
+    for prune in (False, True):
+        pl = planners.make(name, samples=2, prune_collided=prune)
+        out[prune] = []
+        for i, s in enumerate(_recorded_scenes(3)):
+            pl.reset("r", i)
+            out[prune].append(pl.search(s)[:2])
+    for (ka, va), (kb, vb) in zip(out[False], out[True]):
+        assert ka == kb and np.array_equal(va, vb)
