@@ -4,6 +4,9 @@
 
 Scene: 50 vehicles, 1000 road points (wire.synthetic_scene). Prints p50/p99 of
   encode / decode             the scene codec alone (wire.encode_scene / decode_scene)
+  bare get                    session.get of the scene to a queryable in another process that
+                              answers a fixed target at once (zenoh's own floor on this machine)
+  bare get + decode           the same queryable decoding and validating the scene first
   round trip, echo planner    RemotePlanner.plan end to end (encode, query, service decode and
                               validation, a planner that answers at once, reply, decode) to a
                               `p2dbm serve` in another process over tcp loopback
@@ -56,6 +59,59 @@ def _time(fn, n: int, warmup: int) -> list[float]:
     return out
 
 
+def _bare_serve(port: int, decode: bool) -> None:
+    """The far side of `bare get`: one queryable on zenoh's receive thread, no planner service."""
+    import zenoh
+
+    from planner_service import transport
+
+    session, _ = transport.open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    key = wire.plan_key("bare", "bare", "x")
+    body = wire.encode_target(wire.Target("bench", 1, 1.0, 0.0, 0.0, 5.0))
+
+    def on_query(q) -> None:
+        with q:
+            if decode:
+                wire.decode_scene(q.payload.to_bytes())
+            q.reply(key, body, encoding=wire.TARGET_ENCODING, express=True)
+
+    session.declare_queryable(key, zenoh.handlers.Callback(on_query, indirect=False), complete=True)
+    token = session.liveliness().declare_token(wire.alive_key("bare", "bare", "x"))
+    sys.stdin.read()  # until the benchmark closes our stdin
+    token.undeclare()
+    session.close()
+
+
+def _bare_times(n: int, warmup: int, payload: bytes, decode: bool) -> list[float]:
+    import zenoh
+
+    from bridge.client import Discovery
+    from planner_service import transport
+
+    port = transport.free_port()
+    session, _ = transport.open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    proc = subprocess.Popen([sys.executable, str(Path(__file__)), "--bare", str(port), str(int(decode))],
+                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    discovery = Discovery(session, "bare")
+    try:
+        if not discovery.wait_for("bare", 30.0):
+            raise RuntimeError("bare queryable did not come up")
+        key = wire.plan_key("bare", "bare", "x")
+
+        def call(i: int) -> None:
+            for r in session.get(key, payload=payload, encoding=wire.SCENE_ENCODING, timeout=5.0, express=True,
+                                 consolidation=zenoh.ConsolidationMode.NONE, priority=zenoh.Priority.INTERACTIVE_HIGH):
+                wire.decode_target(r.ok.payload.to_bytes())
+                return
+
+        return _time(call, n, warmup)
+    finally:
+        proc.stdin.close()  # type: ignore[union-attr]
+        proc.wait(5)
+        discovery.close()
+        session.close()
+
+
 def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene) -> list[float]:
     from bridge.client import Discovery, RemotePlanner
     from planner_service import transport
@@ -99,6 +155,8 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
         "encode_scene": _pcts(_time(lambda i: wire.encode_scene(scene), n, warmup)),
         "decode_scene": _pcts(_time(lambda i: wire.decode_scene(payload), n, warmup)),
         "decode_target": _pcts(_time(lambda i: wire.decode_target(target), n, warmup)),
+        "bare_get": _pcts(_bare_times(n, warmup, payload, decode=False)),
+        "bare_get_decode": _pcts(_bare_times(n, warmup, payload, decode=True)),
         "round_trip_echo": _pcts(_remote_times("bench_echo", n, warmup, scene)),
         "autopilot_inproc": _pcts(_time(lambda i: autopilot.plan(scene), n, warmup)),
         "autopilot_zenoh": _pcts(_remote_times("autopilot", n, warmup, scene)),
@@ -111,7 +169,8 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
 
 def report(res: dict) -> str:
     lines = [f"scene: 50 vehicles, 1000 road points, {res['scene_bytes']} bytes; {res['n']} calls each (ms)"]
-    for k in ("encode_scene", "decode_scene", "decode_target", "round_trip_echo", "autopilot_inproc", "autopilot_zenoh"):
+    for k in ("encode_scene", "decode_scene", "decode_target", "bare_get", "bare_get_decode", "round_trip_echo",
+              "autopilot_inproc", "autopilot_zenoh"):
         lines.append(f"  {k:<18} p50 {res[k]['p50_ms']:8.3f}   p99 {res[k]['p99_ms']:8.3f}")
     lines.append(f"  autopilot over Zenoh / in-process: p50 x{res['ratio_zenoh_vs_inproc_p50']}, "
                  f"p99 x{res['ratio_zenoh_vs_inproc_p99']}")
@@ -131,11 +190,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--bare":
+        _bare_serve(int(sys.argv[2]), sys.argv[3] == "1")
+        sys.exit(0)
     if len(sys.argv) > 1 and sys.argv[1] == "--serve":  # the service side of the round trip
         from planner_service import planners
 
         planners.register("bench_echo")(_echo_factory)
-        from bridge.cli import main as cli_main
+        from planner_service.cli import main as cli_main
 
         sys.exit(cli_main(sys.argv[2:]))
     os.environ.setdefault("PYTHONPATH", str(ROOT))

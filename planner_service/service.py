@@ -35,7 +35,7 @@ class _Run:
     planner: Any
     lock: threading.Lock = field(default_factory=threading.Lock)
     last_seq: int = -1
-    last_digest: bytes = b""
+    last_payload: bytes = b""   # compared only when a seq repeats (a retry or a restart at 0)
     last_reply: tuple[bool, bytes] | None = None
 
 
@@ -108,23 +108,22 @@ class PlannerService:
             scene = wire.decode_scene(payload)
         except wire.WireError as e:
             return False, wire.encode_error(e.code, e.message)
-        digest = hashlib.blake2b(payload, digest_size=16).digest()
         try:
-            run = self._run_for(scene, digest)
+            run = self._run_for(scene, payload)
         except Exception as e:
             return False, wire.encode_error("planner_error", f"building planner {self.planner_name!r}: {e}", scene.seq)
         with run.lock:
-            if (run.last_seq, run.last_digest) == (scene.seq, digest) and run.last_reply is not None:
+            if run.last_seq == scene.seq and run.last_reply is not None and run.last_payload == payload:
                 return run.last_reply
             reply = self._plan(run.planner, scene)
-            run.last_seq, run.last_digest, run.last_reply = scene.seq, digest, reply
+            run.last_seq, run.last_payload, run.last_reply = scene.seq, payload, reply
             return reply
 
-    def _run_for(self, scene: wire.Scene, digest: bytes) -> _Run:
+    def _run_for(self, scene: wire.Scene, payload: bytes) -> _Run:
         """The run's planner; a fresh one for a new run_id, or when a run restarts at seq 0."""
         with self._runs_lock:
             run = self._runs.get(scene.run_id)
-            restart = scene.seq == 0 and run is not None and (run.last_seq, run.last_digest) != (0, digest)
+            restart = scene.seq == 0 and run is not None and (run.last_seq != 0 or run.last_payload != payload)
             if run is not None and not restart:
                 self._runs.move_to_end(scene.run_id)
                 return run
@@ -157,8 +156,13 @@ class PlannerService:
 
     # ---- the Zenoh part ------------------------------------------------------------
     def start(self, session: Any) -> None:
+        import zenoh
+
         self._entities.append(session.declare_queryable(self.info_key, self._on_info, complete=True))
-        self._entities.append(session.declare_queryable(self.plan_key, self._on_plan, complete=True))
+        # the plan callback only enqueues (never blocks), so it runs on zenoh's own receive
+        # thread: one Python thread hand-off per request instead of two
+        direct = zenoh.handlers.Callback(self._on_plan, indirect=False)
+        self._entities.append(session.declare_queryable(self.plan_key, direct, complete=True))
         for i in range(self.workers):
             t = threading.Thread(target=self._work, name=f"plan-worker-{i}", daemon=True)
             t.start()
@@ -210,8 +214,8 @@ class PlannerService:
                     payload = query.payload.to_bytes() if query.payload is not None else None
                     encoding = str(query.encoding) if query.encoding is not None else ""
                     ok, body = self.handle(payload, encoding)
-                    if ok:
-                        query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING)
+                    if ok:  # express: not held back for batching
+                        query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING, express=True)
                     else:
                         query.reply_err(body, encoding=wire.ERROR_ENCODING)
             except Exception as e:  # e.g. the client gave up; keep serving
