@@ -1,0 +1,96 @@
+"""The benchmark summary (Table I form) and the episode statistics, on hand-made rows and
+boxes (no SUMO, no network)."""
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bridge.stats import EpisodeStats, box_gaps
+from bridge.summary import load_rows, rates_with_se, summarize, summary_markdown
+from planner_service.wire import empty_scene
+from tests.support import ROOT
+
+FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps", "min_gap_m",
+          "min_ttc_s", "latency_ms_p50", "latency_ms_p99", "detail")
+
+
+def write_csv(path, rows):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in FIELDS})
+
+
+def row(planner, scenario, seed, outcome, **kw):
+    base = {"planner": planner, "scenario": scenario, "seed": seed, "outcome": outcome, "sim_time_s": 30.0,
+            "distance_m": 100.0, "mean_speed_mps": 5.0, "min_gap_m": 2.0, "min_ttc_s": 3.0,
+            "latency_ms_p50": 1.0, "latency_ms_p99": 2.0}
+    return dict(base, **kw)
+
+
+def test_rates_and_standard_error_across_seeds():
+    # seed 0: 2 of 2 success; seed 1: 1 of 2; seed 2: 0 of 2 -> 50 % +- std(100, 50, 0) / sqrt(3)
+    rows = [row("p", s, seed, o) for seed, outs in enumerate([("success", "success"), ("success", "crash"),
+                                                               ("static", "crash")]) for s, o in zip("ab", outs)]
+    for r in rows:
+        r["seed"] = int(r["seed"])
+    q = rates_with_se(rows)
+    assert q["success"][0] == pytest.approx(50.0) and q["success"][1] == pytest.approx(50.0 / math.sqrt(3))
+    assert q["crash"][0] == pytest.approx(100 / 3) and q["static"][0] == pytest.approx(100 / 6)
+    assert q["other"] == (0.0, 0.0)
+
+
+def test_summary_from_several_results_dirs_with_the_papers_column(tmp_path):
+    write_csv(tmp_path / "autopilot" / "results.csv", [row("autopilot", "x", s, "success") for s in range(4)])
+    write_csv(tmp_path / "pdm" / "results.csv", [row("pdm", "x", s, "crash" if s == 0 else "success", min_gap_m=0.0)
+                                                for s in range(4)] + [row("pdm", "y", 0, "error")])
+    md, png, notes = summarize([tmp_path], tmp_path / "out")
+    text = md.read_text()
+    assert "| `autopilot` | 4 | 100.0 ± 0.0 |" in text and "85.5 / 1.5 / 13.0 (Autopilot)" in text
+    pdm = next(line for line in text.splitlines() if line.startswith("| `pdm` | 5 |"))
+    assert pdm.split("|")[-3].strip() == "20.0"  # other = the error episode
+    assert "| y | 0 / 0 / 0 | – |" in text  # pdm (listed first): its only y episode is an error; autopilot never ran y
+    if png is not None:
+        assert png.stat().st_size > 5000
+    assert notes == []
+
+
+def test_load_rows_refuses_a_folder_without_results_and_skips_duplicates(tmp_path):
+    with pytest.raises(ValueError, match="no results.csv"):
+        load_rows([tmp_path / "nothing"])
+    write_csv(tmp_path / "a" / "results.csv", [row("p", "x", 0, "success")])
+    write_csv(tmp_path / "b" / "results.csv", [row("p", "x", 0, "crash")])
+    rows, notes = load_rows([tmp_path / "a", tmp_path / "b"])
+    assert [r["outcome"] for r in rows] == ["success"] and len(notes) == 1
+
+
+def test_summarize_cli_bad_folder_is_one_line_exit_2(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "bridge.cli", "summarize", str(tmp_path / "missing")],
+                       capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
+    assert p.returncode == 2 and "no results.csv" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_box_gaps():
+    ego = np.array([0, 0, 0, 4, 2.0])
+    others = np.array([[7, 0, 0, 4, 2], [0, 5, 0, 4, 2], [3, 0, 0.3, 4, 2], [5, 3, np.pi / 2, 4, 2]])
+    assert np.allclose(box_gaps(ego, others), [3.0, 3.0, 0.0, 2.0])
+
+
+def test_episode_stats_closest_gap_and_ttc():
+    s = empty_scene("t", 0)
+    s.vehicles[0] = (0, 0, 0, 10.0, 4, 2, 14)
+    s.vehicles[1] = (14, 0, 0, 5.0, 4, 2, 14)  # 10 m gap, closing at 5 m/s: TTC 2 s
+    s.vehicles[2] = (-20, 0, 0, 20.0, 4, 2, 14)  # 16 m gap behind, closing at 10 m/s: TTC 1.6 s
+    s.vehicles[3] = (0, 10, 0, 10.0, 4, 2, 14)  # beside, 8 m gap, not closing
+    s.vehicles_mask[:4] = True
+    h = EpisodeStats()
+    h.on_scene(s)
+    assert h.summary() == {"min_gap_m": 8.0, "min_ttc_s": 1.6}
+    assert EpisodeStats().summary() == {"min_gap_m": None, "min_ttc_s": None}
