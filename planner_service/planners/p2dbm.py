@@ -102,6 +102,21 @@ class Candidates:
 
 
 @dataclass
+class SearchTrace:
+    """The last replan, for pictures (in process only; not part of the wire contract).
+    plans [C, L, 4] every candidate's ego trajectory, values [C], best: the chosen one,
+    rollouts_xy [N, T, A, 2]: every vehicle's rolled-out positions in the chosen candidate's
+    N samples, rollouts_mask [A]; all in the ego frame of the planned scene, metres."""
+
+    seq: int
+    plans: np.ndarray
+    values: np.ndarray
+    best: int
+    rollouts_xy: np.ndarray
+    rollouts_mask: np.ndarray
+
+
+@dataclass
 class _Held:
     seq: int
     world_xy: np.ndarray  # [H+1, 2] the plan in the world frame, from the ego at planning time
@@ -247,11 +262,13 @@ class P2DBMPlanner(Planner):
         self._torch = torch
         self._gen = torch.Generator().manual_seed(0)
         self._held: _Held | None = None
+        self.last_search: SearchTrace | None = None
         self.step_s = self.model.fc.step_s
 
     def reset(self, run_id: str, seed: int) -> None:
         self._gen = self._torch.Generator().manual_seed(int(seed))
         self._held = None
+        self.last_search = None
 
     def info(self) -> dict[str, Any]:
         cfg = asdict(self.cfg)
@@ -277,6 +294,9 @@ class P2DBMPlanner(Planner):
             vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
             returns = score(states, vmask, judge)  # 4.
             best, values = select(returns, cand.samples)  # 5.
+            N = cand.samples
+            xy = states[:, best * N:(best + 1) * N, :, :2].permute(1, 0, 2, 3) * scale  # [N, T, A, 2]
+        self.last_search = SearchTrace(scene.seq, cand.plans, values, best, xy.numpy(), fc.feats["veh_mask"][0].numpy())
         return best, values, cand.plans
 
     # ---- the MPC ----
