@@ -231,3 +231,27 @@ def test_serve_then_run_finds_the_alive_planner_every_time(slots, tmp_path):
             finally:
                 serve.terminate()
                 serve.wait(10)
+
+
+def test_first_reply_of_a_run_has_its_own_timeout():
+    """A planner still warming up: its first answer may take longer than --timeout-s (up to
+    --first-timeout-s) without counting as a hang; later answers may not."""
+    from bridge.client import Discovery, PlannerUnavailable, RemotePlanner
+    from tests.support import open_hub, serve
+
+    port = transport.free_port()
+    ns = f"t{port}"
+    session = open_hub(port)
+    discovery = Discovery(session, ns)
+    try:
+        with serve(port, ns, env={"ECHO_DELAY_S": "0.6"}):
+            assert discovery.wait_for("echo", 30.0)
+            p = RemotePlanner(session, discovery, "echo", ns, timeout_s=0.3, first_timeout_s=10.0)
+            p.reset("run-1", 0)
+            assert p.plan(wire.synthetic_scene("run-1", seq=0, vehicles=5, road=10)).seq == 0
+            with pytest.raises(PlannerUnavailable, match="unresponsive"):
+                p.plan(wire.synthetic_scene("run-1", seq=1, vehicles=5, road=10))
+            p.close()
+    finally:
+        discovery.close()
+        transport.close_session(session)
