@@ -99,3 +99,29 @@ def test_pruning_collided_rollouts_is_exact_on_recorded_scenes(name):
             out[prune].append(pl.search(s)[:2])
     for (ka, va), (kb, vb) in zip(out[False], out[True]):
         assert ka == kb and np.array_equal(va, vb)
+
+
+def test_rollouts_reselect_the_route_tokens_of_the_moved_ego():
+    """At the planned pose the re-selected route tokens are the featurizer's own (and the
+    model's step is the same); an ego moved 30 m along its route sees points further on."""
+    from planner_service.model.features import _select_route
+    from planner_service.planners import p2dbm as P
+
+    pl = planners.make("p2dbm", samples=1)
+    fcfg = pl.model.fc
+    for s in _recorded_scenes(3):
+        q = s.route[s.route_mask].astype(np.float64)
+        want = sorted(_select_route(q, s.vehicles[0, :3].astype(np.float64), fcfg).tolist())
+        with torch.inference_mode():
+            fc = P.forecast(pl.model, s, reselect_route=True)
+            veh, vmask = fc.feats["veh"], fc.feats["veh_mask"]
+            got = P.route_tokens(veh[:, 0], fc.route_xy, fcfg)[0]
+            assert sorted(np.flatnonzero(got.numpy()).tolist()) == want
+            z = torch.zeros(veh.shape[:2], dtype=torch.long)
+            a = pl.model.rollout_step(veh, vmask, fc.ctx, z)
+            b = pl.model.rollout_step(veh, vmask, P._with_route(fc, veh[:, 0], fcfg), z)
+            assert torch.allclose(a, b, atol=1e-5)
+            moved = veh.clone()
+            moved[:, 0, :2] = fc.route_xy[min(15, len(q) - 1)]  # ~30 m on, route points 2 m apart
+            later = np.flatnonzero(P.route_tokens(moved[:, 0], fc.route_xy, fcfg)[0].numpy())
+            assert later.min() > min(want)

@@ -165,6 +165,8 @@ def main(args: argparse.Namespace) -> int:
 
         hooks.append(McapRecorder(str(args.record)))
     with _planner(args, kw, zcfg, hooks) as planner:
+        for h in hooks:  # hooks that read the planner itself (the GIF draws an in-process search)
+            getattr(h, "attach", lambda _p: None)(planner)
         if not args.quiet and sys.stderr.isatty():
             from bridge.progress import ProgressLine  # noqa: PLC0415
 

@@ -49,6 +49,7 @@ class P2DBMConfig:
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
+    reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     threads: int = 0  # torch threads (0 = leave torch's default)
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
@@ -79,12 +80,17 @@ def _floats(v: Any) -> tuple[float, ...]:
 @dataclass
 class Forecast:
     """Step 1. feats: the model's input (trimmed, batch of 1); ctx: the projected static
-    context; mean [A, K, H, 4] and probs [A, K] of the t = 0 pass (scaled units)."""
+    context; mean [A, K, H, 4] and probs [A, K] of the t = 0 pass (scaled units).
+    rollout_ctx: the same context with every route point of the scene (route_xy [Q, 2],
+    scaled), from which each rollout step re-selects the route tokens of the moved ego (as
+    the featurizer does at t = 0; reference 4.2); None when the rollouts keep the t = 0 ones."""
 
     feats: dict
     ctx: Any
     mean: Any
     probs: Any
+    rollout_ctx: Any = None
+    route_xy: Any = None
 
 
 @dataclass
@@ -127,7 +133,7 @@ class _Held:
 
 
 # ---- the five steps ----
-def forecast(model: Any, scene: Scene) -> Forecast:
+def forecast(model: Any, scene: Scene, reselect_route: bool = False) -> Forecast:
     import torch
 
     from planner_service.model.features import featurize, to_tensors
@@ -135,7 +141,35 @@ def forecast(model: Any, scene: Scene) -> Forecast:
     f = to_tensors(featurize([scene], model.fc))
     ctx = model.encode_context(f)
     pred0 = model(f, context=ctx)
-    return Forecast(f, ctx, pred0.mean[0], torch.softmax(pred0.logits[0], -1))
+    out = Forecast(f, ctx, pred0.mean[0], torch.softmax(pred0.logits[0], -1))
+    q = scene.route[scene.route_mask].astype(np.float32)
+    if reselect_route and len(q):
+        q[:, [0, 1, 3]] /= model.fc.scale_m  # the featurizer's units (x, y, lane width)
+        route = torch.as_tensor(q)[None]
+        fr = dict(f, route=route, route_mask=torch.ones(1, len(q), dtype=torch.bool))
+        out.rollout_ctx, out.route_xy = model.encode_context(fr), route[0, :, :2]
+    return out
+
+
+def route_tokens(ego: Any, route_xy: Any, fc: Any) -> Any:
+    """Which route points each rolled-out ego sees, by the featurizer's rule: points ahead of
+    it within the radius, every route_stride-th of the nearest, at most route_points.
+    ego [B, 7] (scaled), route_xy [Q, 2] (scaled) -> valid [B, Q] bool."""
+    import torch
+
+    B, Q = ego.shape[0], route_xy.shape[0]
+    c, s = torch.cos(ego[:, 2:3]), torch.sin(ego[:, 2:3])
+    dx, dy = route_xy[None, :, 0] - ego[:, 0:1], route_xy[None, :, 1] - ego[:, 1:2]
+    ahead_x = c * dx + s * dy
+    d = torch.hypot(dx, dy)
+    ahead = (ahead_x >= 0) & (d <= fc.radius_m / fc.scale_m)
+    order = torch.where(ahead, d, torch.full_like(d, float("inf"))).argsort(dim=-1, stable=True)  # [B, Q]
+    n = ahead.sum(-1, keepdim=True)  # [B, 1]
+    picks = torch.arange(1, fc.route_points + 1) * fc.route_stride - 1  # [P]
+    pos = torch.minimum(picks[None], (n - 1).clamp_min(0))  # [B, P]
+    valid = torch.zeros(B, Q, dtype=torch.bool)
+    valid.scatter_(1, order.gather(1, pos), True)
+    return valid & (n > 0)
 
 
 def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: float, gen: Any) -> Candidates:
@@ -196,10 +230,11 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = future[:, :, 0]  # the shared t = 0 pass
         elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
             delta = torch.zeros(B, A, 4)
+            ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
             if alive.all():
-                delta = model.rollout_step(veh, vmask, fc.ctx, cand.z)
+                delta = model.rollout_step(veh, vmask, ctx, cand.z)
             elif alive.any():
-                delta[alive] = model.rollout_step(veh[alive], vmask[alive], fc.ctx, cand.z[alive])
+                delta[alive] = model.rollout_step(veh[alive], vmask[alive], _rows(ctx, alive), cand.z[alive])
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
@@ -211,6 +246,22 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
         if judge is not None:
             alive = alive & ~judge.collided(veh, vmask, t)
     return torch.stack(out)
+
+
+def _with_route(fc: Forecast, ego: Any, feat_cfg: Any) -> Any:
+    """The rollout context with the route tokens re-selected for every rolled-out ego [B, 7]."""
+    import torch
+
+    ctx = fc.rollout_ctx
+    B, Q = ego.shape[0], fc.route_xy.shape[0]
+    valid = ctx.valid.expand(B, -1).clone()
+    valid[:, -Q:] = route_tokens(ego, fc.route_xy, feat_cfg)  # route is the last context block
+    return replace(ctx, valid=valid)
+
+
+def _rows(ctx: Any, keep: Any) -> Any:
+    """A context whose per-rollout validity follows a subset `keep` [B] of the rollouts."""
+    return ctx if ctx.valid.shape[0] == 1 else replace(ctx, valid=ctx.valid[keep])
 
 
 def score(states: Any, vmask: Any, judge: Any) -> Any:
@@ -287,7 +338,10 @@ class P2DBMPlanner(Planner):
         # replayed forecasts end at the model's horizon
         steps = cfg.plan_steps if cfg.others == "reactive" else min(cfg.plan_steps, self.model.fc.horizon)
         with self._torch.inference_mode():
-            fc = forecast(self.model, scene)  # 1.
+            # only the ego attends to route tokens: without a learned ego mode in the rollouts
+            # (proposals replay their own trajectory) re-selecting them changes nothing
+            reselect = cfg.reselect_route and cfg.others == "reactive" and cfg.learned_modes
+            fc = forecast(self.model, scene, reselect)  # 1.
             cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
             judge = Judge.of(scene, scale, step_s, self.reward)
             states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None)  # 3.
