@@ -32,6 +32,11 @@ class RewardConfig:
     """Ours (0 = the paper): weight of the progress along the route per step, as a fraction of
     driving at the speed limit along it, so that a mode that leaves the route cannot win by
     looking fast."""
+    margin_long_m: float = 0.0
+    margin_lat_m: float = 0.0
+    """Ours (0 = the paper): the ego's box grows by these margins (front and rear, each side)
+    in the rollouts' collision test, for the drivers that react to a cut-in later than the
+    learned model predicts (SUMO's drivers see the ego only once it is in their lane)."""
     offroad_margin_m: float = 0.5
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
     lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
@@ -108,7 +113,11 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     collision, or off the road when `road` [R, 4] is given), terms)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
-    hit = boxes_overlap(boxes[:, :1], boxes[:, 1:]) & vmask[:, 1:]
+    ego = boxes[:, :1]
+    if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
+        grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=veh.device)
+        ego = ego + grow
+    hit = boxes_overlap(ego, boxes[:, 1:]) & vmask[:, 1:]
     collided = hit.any(-1)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
