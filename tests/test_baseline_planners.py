@@ -38,6 +38,9 @@ def test_pdm_free_road_accelerates_along_the_route():
     n = len(pl.cfg.lateral_offsets_m) * (len(pl.cfg.speed_fractions) + 1)
     assert t.mode_values.shape == (n,) and t.mode == int(np.argmax(t.mode_values))
     assert t.plan.shape == (8, 4) and np.all(np.diff(t.plan[:, 0]) > 0)
+    tr = pl.last_search  # every proposal for pictures, the chosen one's waypoint on it
+    assert tr.plans.shape == (n, 21, 4) and tr.best == t.mode and np.array_equal(tr.values, t.mode_values)
+    assert tr.rollouts_xy.shape[2] == len(tr.rollouts_mask) == 1
 
 
 def test_pdm_brakes_for_a_stopped_car_on_its_path():
@@ -53,16 +56,16 @@ def test_pdm_yields_to_a_crossing_car_and_never_picks_a_colliding_proposal():
     s = straight_scene(10.0, others=[(22.0, -20.0, np.pi / 2, 10.0)])
     pl = planners.make("pdm")
     t = pl.plan(s)
-    d = t.diagnostics
-    assert not d["terms"]["no_collision"].all()  # some proposals collide...
-    assert d["terms"]["no_collision"][t.mode] or d["fallback"]  # ...never the chosen one
+    terms = pl.last_terms
+    assert not terms["no_collision"].all()  # some proposals collide...
+    assert terms["no_collision"][t.mode] or terms["fallback"]  # ...never the chosen one
     assert t.speed_mps < 10.0
 
 
 def test_pdm_rejects_leaving_the_road():
     pl = planners.make("pdm", lateral_offsets_m="0/4")  # 4 m: outside the only lane
     t = pl.plan(straight_scene(8.0))
-    drivable = t.diagnostics["terms"]["drivable"]
+    drivable = pl.last_terms["drivable"]
     k = len(pl.cfg.speed_fractions) + 1
     assert drivable[:k].all() and not drivable[k:].any() and t.mode < k
 
@@ -105,8 +108,9 @@ def test_cvae_scores_every_ego_latent_against_shared_futures(tiny_cvae):
     validate_target(t)
     assert t.mode_values.shape == (4,) and t.mode == int(np.argmax(t.mode_values))
     assert t.plan.shape == (8, 4) and np.allclose(t.plan[0, :2], [t.x_m, t.y_m])
-    d = t.diagnostics
-    assert d["candidates"].shape == (4, 9, 2) and d["others"].shape[0] == 3 * 11  # N samples x others
+    tr = pl.last_search
+    assert tr.plans.shape == (4, 8, 4) and tr.best == t.mode and np.array_equal(tr.plans[t.mode], t.plan)
+    assert tr.rollouts_xy.shape[:2] == (3, 4) and tr.rollouts_xy.shape[2] == len(tr.rollouts_mask)  # [N, T+1, A, 2]
     pl2 = planners.make("cvae", checkpoint=tiny_cvae, ego_latents=4, samples=3, plan_steps=3)
     pl2.reset("r", 0)
     assert np.array_equal(pl2.plan(s).mode_values, t.mode_values)  # seeded by reset

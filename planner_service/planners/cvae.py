@@ -12,7 +12,8 @@ Every replan, as a visible pipeline:
      pedestrians at constant velocity),
   4. select: the ego latent with the best mean return; its forecast's first waypoint (0.5 s
      ahead) is the Target.
-The budget equals p2dbm's: K*N = 64 rollouts by default (K = N = 8). torch is imported only
+The budget equals p2dbm's: K ego candidates x N samples (the paper: 8 x 8 = 64; registered
+with p2dbm's benchmark settings, N = 4 and a replan every 0.5 s). torch is imported only
 when a planner is built.
 """
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
+from planner_service.planners.p2dbm import BENCHMARK, SearchTrace
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_cvae.pt"
@@ -68,6 +70,7 @@ class CVAEPlanner(Planner):
         self._torch = torch
         self._gen = torch.Generator().manual_seed(0)
         self._held: tuple[int, np.ndarray, np.ndarray, np.ndarray, Target] | None = None
+        self.last_search: SearchTrace | None = None  # the last replan, for pictures
         self.step_s = self.model.fc.step_s
 
     def reset(self, run_id: str, seed: int) -> None:
@@ -85,15 +88,15 @@ class CVAEPlanner(Planner):
         t0 = time.perf_counter()
         if self._held is not None and 0 < scene.seq - self._held[0] < self.cfg.replan_every:
             return self._follow(scene, t0)
-        values, traj, diag = self._search(scene)
+        values, traj, rollouts, mask = self._search(scene)
         k = int(np.argmax(values))
         plan = traj[k]  # [H, 4] ego frame: x_m, y_m, yaw_rad, speed_mps
         x, y, yaw, speed = (float(v) for v in plan[0])
         target = Target(scene.run_id, scene.seq, x, y, yaw, max(speed, 0.0), mode=k,
                         mode_values=values.astype(np.float32), plan=plan.astype(np.float32))
-        diag["chosen"] = k
-        diag["others"] = diag.pop("others_by_k")[k]
-        target.diagnostics = diag  # in-process only (the renderer); not on the wire
+        # for pictures, in process only (not on the wire): every ego candidate, the chosen one's rollouts
+        self.last_search = SearchTrace(scene.seq, traj.astype(np.float32), values.astype(np.float32), k,
+                                       rollouts[k].transpose(0, 2, 1, 3), mask)
         ex, ey, eyaw = (float(v) for v in scene.ego_world[:3])
         c, s = math.cos(eyaw), math.sin(eyaw)
         pts = np.concatenate([[[0.0, 0.0]], plan[:, :2]])
@@ -118,9 +121,10 @@ class CVAEPlanner(Planner):
                       max(float(np.interp(el, ts, wspeed)), 0.0), mode=held.mode, mode_values=held.mode_values,
                       plan=plan.astype(np.float32), compute_ms=(time.perf_counter() - t0) * 1e3)
 
-    def _search(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, dict]:
+    def _search(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """-> values [K] (mean discounted return per ego latent), ego trajectories [K, H, 4]
-        (metres, ego frame), diagnostics for the renderer."""
+        (metres, ego frame), every rollout's positions [K, N, A, T+1, 2] (metres, ego frame)
+        and the vehicle mask [A]."""
         torch = self._torch
         from planner_service.model.features import featurize, to_tensors
         from planner_service.world_model import advance, boxes_overlap, step_reward
@@ -174,13 +178,11 @@ class CVAEPlanner(Planner):
             m = f["veh_mask"][0].numpy()
         v0 = scene.ego_speed_mps
         traj = np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1)
-        cand = np.concatenate([np.zeros((K, 1, 2)), traj[..., :2]], 1).astype(np.float32)
-        others = xy[:, :, 1:].numpy()[:, :, m[1:]].astype(np.float32)  # [K, N, A', T+1, 2]
-        diag = {"candidates": cand, "values": values.astype(np.float32),
-                "others_by_k": others.reshape(K, -1, others.shape[-2], 2)}
-        return values, traj, diag
+        return values, traj, xy.numpy().astype(np.float32), m
 
 
 @register("cvae")
 def _cvae(**kw: Any) -> Planner:
-    return CVAEPlanner(**kw)
+    """Registered with p2dbm's benchmark settings (the same budget: K x N rollouts, the same
+    replan period); the paper's K*N = 64 is --planner-kw samples=8 --planner-kw replan_every=1."""
+    return CVAEPlanner(**{**BENCHMARK, **kw})

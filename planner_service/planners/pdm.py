@@ -28,6 +28,7 @@ import numpy as np
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
+from planner_service.planners.p2dbm import SearchTrace
 from planner_service.wire import Scene, Target, col
 
 
@@ -160,6 +161,8 @@ class PDMPlanner(Planner):
                 overrides[key] = (float(overrides[key]),)
         self.name = name
         self.cfg = PDMConfig(**overrides)
+        self.last_search: SearchTrace | None = None  # the last plan's proposals, for pictures
+        self.last_terms: dict = {}  # their score terms
 
     def info(self) -> dict[str, Any]:
         return {"planner": self.name, "model": "PDM-Closed-style (rule-based)", "config": asdict(self.cfg)}
@@ -208,10 +211,12 @@ class PDMPlanner(Planner):
                         + [np.interp(plan_t, times, v_p[best])], 1)
         target = Target(scene.run_id, scene.seq, float(x), float(y), float(yaw), max(speed, 0.0), mode=best,
                         mode_values=scores.astype(np.float32), plan=plan.astype(np.float32))
-        # in-process diagnostics for the renderer (not on the wire)
-        target.diagnostics = {"candidates": poses[..., :2].astype(np.float32), "values": scores.astype(np.float32),
-                              "chosen": best, "others": agent_boxes[..., :2].transpose(1, 0, 2).astype(np.float32),
-                              "terms": terms, "fallback": bool(fallback)}
+        # for pictures, in process only (not on the wire): every proposal, the forecast
+        roll = np.concatenate([poses[best, :, None, :2], agent_boxes[..., :2]], 1)[None]  # [1, T+1, 1+N, 2], ego first
+        self.last_search = SearchTrace(scene.seq, np.concatenate([poses, v_p[..., None]], -1).astype(np.float32),
+                                       scores.astype(np.float32), best, roll.astype(np.float32),
+                                       np.ones(1 + len(agents), bool))
+        self.last_terms = dict(terms, fallback=bool(fallback))
         target.compute_ms = (time.perf_counter() - t0) * 1e3
         return target
 
