@@ -37,12 +37,17 @@ class RewardConfig:
     """Ours (0 = the paper): the ego's box grows by these margins (front and rear, each side)
     in the rollouts' collision test, for the drivers that react to a cut-in later than the
     learned model predicts (SUMO's drivers see the ego only once it is in their lane)."""
+    ped_substeps: int = 5
+    """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
+    ped_margin_m: float = 0.0
     offroad_margin_m: float = 0.5
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
     lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
     did not, and a short-trained model proposes some corner-cutting ego modes)."""
 
     def __post_init__(self) -> None:
+        if self.ped_substeps < 1:
+            raise ValueError("ped_substeps must be >= 1")
         if not 0 < self.discount <= 1:
             raise ValueError("discount must be in (0, 1]")
 
@@ -144,16 +149,28 @@ def constant_velocity_step(veh: torch.Tensor, step_s: float) -> torch.Tensor:
     return d
 
 
-def pedestrian_hits(ego: torch.Tensor, peds_m: torch.Tensor | None, t_s: float, scale: float) -> torch.Tensor:
+def pedestrian_hits(ego: torch.Tensor, peds_m: torch.Tensor | None, t_s: float, scale: float,
+                    prev_ego: torch.Tensor | None = None, step_s: float = 0.5, substeps: int = 1,
+                    margin_m: float = 0.0) -> torch.Tensor:
     """Pedestrians at constant velocity (reference 4.3) against the ego box at time t_s.
-    ego [B, 7] (scaled), peds_m [P, 6] = x, y, yaw, speed, length, width (metres) -> hit [B]."""
+    ego [B, 7] (scaled), peds_m [P, 6] = x, y, yaw, speed, length, width (metres) -> hit [B].
+    With prev_ego (the ego step_s earlier) the test also runs at `substeps` - 1 poses in
+    between (linear in position and heading): a pedestrian is half a metre wide and an ego at
+    10 m/s moves 5 m per 0.5 s step, so a test at the steps alone misses most crossings.
+    margin_m grows every pedestrian's box on each side."""
+    hit = torch.zeros(ego.shape[0], dtype=torch.bool, device=ego.device)
     if peds_m is None or len(peds_m) == 0:
-        return torch.zeros(ego.shape[0], dtype=torch.bool, device=ego.device)
-    px = peds_m[:, 0] + peds_m[:, 3] * torch.cos(peds_m[:, 2]) * t_s
-    py = peds_m[:, 1] + peds_m[:, 3] * torch.sin(peds_m[:, 2]) * t_s
-    pb = torch.stack([px, py, peds_m[:, 2], peds_m[:, 4], peds_m[:, 5]], -1)  # [P, 5]
-    eb = torch.stack([ego[:, 0] * scale, ego[:, 1] * scale, ego[:, 2], ego[:, 4] * scale, ego[:, 5] * scale], -1)
-    return boxes_overlap(eb[:, None], pb[None]).any(-1)
+        return hit
+    fractions = [1.0] if prev_ego is None else [(k + 1) / substeps for k in range(substeps)]
+    for f in fractions:
+        e = ego if prev_ego is None or f == 1.0 else prev_ego + f * (ego - prev_ego)
+        t = t_s - (1.0 - f) * step_s
+        px = peds_m[:, 0] + peds_m[:, 3] * torch.cos(peds_m[:, 2]) * t
+        py = peds_m[:, 1] + peds_m[:, 3] * torch.sin(peds_m[:, 2]) * t
+        pb = torch.stack([px, py, peds_m[:, 2], peds_m[:, 4] + 2 * margin_m, peds_m[:, 5] + 2 * margin_m], -1)  # [P, 5]
+        eb = torch.stack([e[:, 0] * scale, e[:, 1] * scale, e[:, 2], e[:, 4] * scale, e[:, 5] * scale], -1)
+        hit = hit | boxes_overlap(eb[:, None], pb[None]).any(-1)
+    return hit
 
 
 def route_progress_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.Tensor:
@@ -191,20 +208,25 @@ class Judge:
                    torch.as_tensor(scene.road[scene.road_mask][:, :4].astype("float32")),
                    torch.as_tensor(peds.astype("float32")) if len(peds) else None, scale, step_s, rc)
 
-    def collided(self, veh: torch.Tensor, vmask: torch.Tensor, t: int) -> torch.Tensor:
-        """[B] a collision with a vehicle or pedestrian, or the ego off the road."""
+    def _peds(self, prev: torch.Tensor, veh: torch.Tensor, t: int) -> torch.Tensor:
+        return pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale, prev[:, 0], self.step_s,
+                               self.rc.ped_substeps, self.rc.ped_margin_m)
+
+    def collided(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, t: int) -> torch.Tensor:
+        """[B] a collision with a vehicle or pedestrian, or the ego off the road, on the step
+        from state prev to state veh (step t)."""
         _, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        return coll | pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale)
+        return coll | self._peds(prev, veh, t)
 
     def progress_m(self, veh: torch.Tensor) -> torch.Tensor:
         return route_progress_m(veh[:, 0, :2] * self.scale, self.route_xy_m)
 
-    def reward(self, veh: torch.Tensor, vmask: torch.Tensor, t: int, progress_prev_m: torch.Tensor | None
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def reward(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, t: int,
+               progress_prev_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """-> (reward [B] without the collision term, collided [B], progress along the route [B]
         (None unless rc.progress))."""
         r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        coll = coll | pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale)
+        coll = coll | self._peds(prev, veh, t)
         s = None
         if self.rc.progress:
             s = self.progress_m(veh)

@@ -73,8 +73,9 @@ def search(model, cfg):
     fc = p2dbm.forecast(model, scene)
     cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
     states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s)
-    vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
-    returns = p2dbm.score(states, vmask, Judge.of(scene, FC.scale_m, FC.step_s, RewardConfig()))
+    B = cand.z.shape[0]
+    vmask = fc.feats["veh_mask"].expand(B, -1)
+    returns = p2dbm.score(fc.feats["veh"].expand(B, -1, -1), states, vmask, Judge.of(scene, FC.scale_m, FC.step_s, RewardConfig()))
     return p2dbm.select(returns, cand.samples)
 
 
@@ -102,3 +103,18 @@ def test_only_the_braking_proposal_is_chosen():
     # candidates: (-7, 0 m), (0, 0 m), (-7, 3.5 m), (0, 3.5 m), (-7, 7 m), (0, 7 m)
     assert best == 3, values  # the lane change at speed
     assert values[5] < values[3] - 10 and values[1] < values[3] - 10  # off the road / into the car pay
+
+
+def test_a_pedestrian_between_two_steps_is_hit():
+    """At 20 m/s the ego moves 10 m per 0.5 s step: a pedestrian standing where its centre
+    passes half-way is missed by a test at the steps (the ego's box is 4.5 m long) and caught
+    by the test at sub-steps."""
+    from planner_service.world_model import pedestrian_hits
+
+    s = FC.scale_m
+    ego0 = torch.tensor([[-5.0 / s, 0.0, 0.0, 10.0 / s, 4.5 / s, 1.8 / s, 13.9 / s]])
+    ego1 = ego0.clone()
+    ego1[0, 0] = 5.0 / s  # the centre moves from -5 m to 5 m: the box spans [-7.25, -2.75], then [2.75, 7.25]
+    ped = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.5, 0.5]])
+    assert not pedestrian_hits(ego1, ped, 0.5, s) and not pedestrian_hits(ego0, ped, 0.0, s)
+    assert pedestrian_hits(ego1, ped, 0.5, s, prev_ego=ego0, step_s=0.5, substeps=5)

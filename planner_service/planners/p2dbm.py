@@ -241,10 +241,10 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
         nxt = advance(veh, delta * vmask[..., None])
         nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
-        veh = torch.where(alive[:, None, None], nxt, veh)
+        prev, veh = veh, torch.where(alive[:, None, None], nxt, veh)
         out.append(veh)
         if judge is not None:
-            alive = alive & ~judge.collided(veh, vmask, t)
+            alive = alive & ~judge.collided(prev, veh, vmask, t)
     return torch.stack(out)
 
 
@@ -264,18 +264,19 @@ def _rows(ctx: Any, keep: Any) -> Any:
     return ctx if ctx.valid.shape[0] == 1 else replace(ctx, valid=ctx.valid[keep])
 
 
-def score(states: Any, vmask: Any, judge: Any) -> Any:
-    """-> discounted return [B] of every rollout; a collision (or leaving the road) costs
-    rc.collision once and ends the rollout's reward."""
+def score(start: Any, states: Any, vmask: Any, judge: Any) -> Any:
+    """start [B, A, 7] the planned scene, states [T, B, A, 7] the rollouts -> discounted return
+    [B] of every rollout; a collision (or leaving the road) costs rc.collision once and ends
+    the rollout's reward."""
     import torch
 
     rc = judge.rc
     T, B = states.shape[:2]
     ret = torch.zeros(B)
     done = torch.zeros(B, dtype=torch.bool)
-    s_prev = judge.progress_m(torch.zeros(1, 1, 7)).expand(B) if rc.progress else None
+    s_prev = judge.progress_m(start) if rc.progress else None
     for t in range(T):
-        r, coll, s_prev = judge.reward(states[t], vmask, t, s_prev)
+        r, coll, s_prev = judge.reward(start if t == 0 else states[t - 1], states[t], vmask, t, s_prev)
         new = coll & ~done
         ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
         done |= coll
@@ -345,8 +346,9 @@ class P2DBMPlanner(Planner):
             cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
             judge = Judge.of(scene, scale, step_s, self.reward)
             states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None)  # 3.
-            vmask = fc.feats["veh_mask"].expand(cand.z.shape[0], -1)
-            returns = score(states, vmask, judge)  # 4.
+            B = cand.z.shape[0]
+            vmask = fc.feats["veh_mask"].expand(B, -1)
+            returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
             best, values = select(returns, cand.samples)  # 5.
             N = cand.samples
             xy = states[:, best * N:(best + 1) * N, :, :2].permute(1, 0, 2, 3) * scale  # [N, T, A, 2]
