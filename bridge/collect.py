@@ -59,7 +59,7 @@ def collect_job(job: CollectJob) -> tuple[str, int, str]:
         scen = variants.load(job.scenario, job.variant)
         r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planners.make(job.planner), [saver],
                         scenario=scen)
-        outcome = r["outcome"]
+        outcome = r.outcome
     except SumoError:
         outcome = "error"
     tmp = job.path.with_suffix(".tmp")

@@ -1,9 +1,16 @@
 """One closed-loop episode: SUMO traffic, our kinematic ego, a planner, the outcome rules.
 
-Tick (dt = 0.1 s): read the world -> outcome rules -> Scene -> planner.plan -> PID stage ->
-bicycle model -> place the ego in SUMO -> simulationStep. The planner is any object with
-`reset(run_id, seed)` and `plan(scene) -> Target` (in-process or a remote client); `None`
-means the bridge-side `sumo` driver: SUMO's own driver model drives the ego.
+One tick (dt = 0.1 s) is four named steps of `_Episode`:
+
+  observe   read the world: vehicles near the ego, pedestrians, traffic lights (world frame)
+  plan      build the Scene (ego frame) and ask the planner for a Target
+  act       PID stage -> kinematic bicycle -> place the ego in SUMO -> simulationStep
+  judge     the outcome rules on the new state: crash, offroad, success, static, timeout
+
+The planner is any object with `reset(run_id, seed)` and `plan(scene) -> Target` (in-process
+or a remote client); `None` means the bridge-side `sumo` driver: SUMO's own driver model
+drives the ego, and plan and act do nothing. The result is an `EpisodeResult`; episode.json
+is its serialisation, byte-identical per seed outside its `wall` key.
 """
 from __future__ import annotations
 
@@ -11,22 +18,25 @@ import json
 import math
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol, Sequence
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from bridge.ego import EgoParams, EgoState, PIDStage, step_bicycle
-from bridge.roadmap import RoadMap, route_polyline
+from bridge.roadmap import RoadMap, RoutePath, route_polyline
 from bridge.rules import OutcomeTracker, RuleConfig, ego_hits, goal_distance
 from bridge.scene_builder import IdTable, RawState, build_scene
 from bridge.sumo_world import SumoError, SumoWorld
-from planner_service.wire import Scene, Target
+from planner_service.wire import OBS_RADIUS_M, Scene, Target, cols
 
 SUMO_PLANNER = "sumo"
 EXIT_PLANNER_UNAVAILABLE = 3
 """Exit code of `p2dbm run` when the episode ended with outcome planner_unavailable."""
+BOX = ("x_m", "y_m", "yaw_rad", "length_m", "width_m")
+VEHICLE_BOX = cols("vehicles", *BOX)
+PEDESTRIAN_BOX = cols("pedestrians", *BOX)
 
 
 class PlannerUnavailable(RuntimeError):
@@ -39,7 +49,7 @@ class EpisodeHook(Protocol):
     def on_start(self, run_id: str, scenario: str, seed: int, config: dict) -> None: ...
     def on_scene(self, scene: Scene) -> None: ...
     def on_target(self, scene: Scene, target: Target) -> None: ...
-    def on_end(self, result: dict) -> None: ...
+    def on_end(self, result: dict) -> None: ...  # the episode.json document (EpisodeResult.to_dict())
 
 
 @dataclass(frozen=True)
@@ -59,6 +69,251 @@ class EpisodeConfig:
             raise ValueError("seed must be >= 0")
 
 
+@dataclass(frozen=True)
+class WallStats:
+    """Wall-clock and transport figures: the only part of a result that varies between runs."""
+
+    latency_ms_p50: float
+    latency_ms_p99: float
+    planner_stats: dict[str, Any]  # the remote client's counters (misses, failovers), {} in-process
+    wall_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One finished episode; `to_dict()` is episode.json."""
+
+    scenario: str
+    seed: int
+    planner: str
+    run_id: str
+    outcome: str  # one of bridge.rules.OUTCOMES
+    detail: str  # one line: what decided the outcome
+    sim_time_s: float  # since the ego appeared
+    ticks: int
+    distance_m: float
+    mean_speed_mps: float
+    min_goal_distance_m: float | None  # None: the episode ended before the first judged tick
+    config: dict[str, Any]  # episode, ego, rules, scenario and planner info
+    wall: WallStats
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = (), scenario: Any | None = None,
+                workdir: Path | None = None) -> EpisodeResult:
+    """Run one episode.
+
+    `scenario`: a `sumo_scenarios.Scenario`; loaded by name from `cfg.scenario` if None.
+    Raises SumoError (clear message) if SUMO cannot start or the ego cannot be inserted.
+    """
+    import sumo_scenarios  # noqa: PLC0415
+    from bridge import traffic  # noqa: PLC0415
+
+    scen = scenario if scenario is not None else sumo_scenarios.load(cfg.scenario)
+    time_limit = float(cfg.time_limit_s or scen.time_limit_s)
+    rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit)
+    wall0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="p2dbm-") as tmp:
+        route_file = traffic.write_routes(scen, cfg.seed, Path(workdir or tmp) / "routes.rou.xml",
+                                          duration_s=scen.warmup_s + time_limit + 30.0)
+        roadmap = RoadMap.load(scen.net_file)
+        route = route_polyline(scen.net_file, scen.ego_route, scen.ego_depart_lane, scen.ego_depart_pos_m, scen.goal_xy_m)
+        world = SumoWorld(traffic.sumo_args(scen, route_file, cfg.seed))
+        driver = _SumoDrives() if planner is None else _PlannerDrives(planner, cfg.planner, cfg.ego)
+        try:
+            result = _Episode(cfg, scen, rules, driver, hooks, world, roadmap, route).run()
+        finally:
+            world.close()
+    result = replace(result, wall=replace(result.wall, wall_time_s=round(time.perf_counter() - wall0, 3)))
+    _call(hooks, "on_end", result.to_dict())
+    return result
+
+
+class _PlannerDrives:
+    """A planner drives: its Target goes through the PID stage and our bicycle model, and the
+    bridge places the ego in SUMO every tick."""
+
+    sumo_driven = False
+
+    def __init__(self, planner: Any, name: str, params: EgoParams):
+        self.planner, self.name, self.params = planner, name, params
+        self.pid = PIDStage(params)
+        self.state = EgoState(0.0, 0.0, 0.0, 0.0)
+
+    def start(self, world: SumoWorld, pose: EgoState, run_id: str, seed: int) -> dict:
+        """Place the ego, reset the planner; returns the planner's info for episode.json."""
+        self.state = pose
+        world.place_ego(pose.x_m, pose.y_m, pose.yaw_rad, 0.0, self.params.length_m)
+        self.planner.reset(run_id, seed)
+        info = getattr(self.planner, "info", None)
+        return info() if callable(info) else {"planner": self.name}
+
+    def pose(self, world: SumoWorld) -> EgoState:
+        return self.state
+
+    def plan(self, scene: Scene) -> Target | None:
+        return self.planner.plan(scene)
+
+    def act(self, world: SumoWorld, target: Target, dt_s: float) -> None:
+        accel, steer = self.pid.control(self.state, target.x_m, target.y_m, target.yaw_rad, target.speed_mps, dt_s,
+                                         has_plan=len(target.plan) > 0)
+        self.state = step_bicycle(self.state, accel, steer, dt_s, self.params)
+        world.place_ego(self.state.x_m, self.state.y_m, self.state.yaw_rad, self.state.speed_mps, self.params.length_m)
+
+    def left_world(self, world: SumoWorld) -> bool:
+        return False
+
+    def stats(self) -> dict[str, Any]:
+        stats = getattr(self.planner, "stats", None)
+        return stats() if callable(stats) else {}
+
+
+class _SumoDrives:
+    """The `sumo` planner: SUMO's own driver model (Krauss + LC2013) drives the ego."""
+
+    sumo_driven = True
+
+    def start(self, world: SumoWorld, pose: EgoState, run_id: str, seed: int) -> dict:
+        return {"planner": SUMO_PLANNER, "model": "SUMO Krauss + LC2013 (bridge-side)"}
+
+    def pose(self, world: SumoWorld) -> EgoState:
+        return EgoState(*world.ego_pose())
+
+    def plan(self, scene: Scene) -> Target | None:
+        return None
+
+    def act(self, world: SumoWorld, target: Target | None, dt_s: float) -> None:
+        pass
+
+    def left_world(self, world: SumoWorld) -> bool:
+        """SUMO removes its ego at the end of its route."""
+        return not world.ego_present()
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+
+class _Episode:
+    """One episode's state and its steps (observe, plan, act, judge); `run()` is the tick loop."""
+
+    def __init__(self, cfg: EpisodeConfig, scen: Any, rules: RuleConfig, driver: _PlannerDrives | _SumoDrives,
+                 hooks: Sequence[Any], world: SumoWorld, roadmap: RoadMap, route: RoutePath):
+        self.cfg, self.scen, self.rules, self.driver, self.hooks = cfg, scen, rules, driver, hooks
+        self.world, self.roadmap, self.route = world, roadmap, route
+        self.run_id = cfg.run_id or f"{scen.name}-s{cfg.seed}-{cfg.planner}"
+        self.dt_s = cfg.dt_s
+        self.tracker = OutcomeTracker(rules)
+        self.ids = IdTable()
+        self.config: dict[str, Any] = {}
+        self.ego = EgoState(0.0, 0.0, 0.0, 0.0)
+        self.seq = 0  # ticks since the ego appeared
+        self.progress = 0  # the ego's index on the route
+        self.distance_m = 0.0
+        self.min_goal_m = math.inf
+        self.latencies_ms: list[float] = []
+
+    @property
+    def t_s(self) -> float:
+        return round(self.seq * self.dt_s, 6)
+
+    def run(self) -> EpisodeResult:
+        self.start()
+        raw = self.observe()
+        while True:
+            try:
+                target = self.plan(raw)
+            except Exception as e:  # noqa: BLE001
+                if not _is_unavailable(e):
+                    raise
+                return self.result("planner_unavailable", str(e))
+            self.act(target)
+            if self.driver.left_world(self.world):
+                return self.result("success", "SUMO ego finished its route")
+            self.seq += 1
+            raw = self.observe()
+            outcome = self.judge(raw)
+            if outcome:
+                return self.result(outcome, self.tracker.detail)
+
+    def start(self) -> None:
+        """Warm the traffic up, insert the ego, start the planner, tell the hooks."""
+        scen = self.scen
+        for _ in range(int(round(scen.warmup_s / self.dt_s))):
+            self.world.step()
+        self.world.add_ego("ego_route", scen.ego_depart_lane, scen.ego_depart_pos_m, sumo_driven=self.driver.sumo_driven)
+        x, y, yaw, _ = self.world.ego_pose()
+        self.ego = EgoState(x, y, yaw, 0.0)
+        planner_info = self.driver.start(self.world, self.ego, self.run_id, self.cfg.seed)
+        self.config = _episode_config(self.cfg, scen, self.rules, planner_info)
+        _call(self.hooks, "on_start", self.run_id, scen.name, self.cfg.seed, self.config)
+
+    def observe(self) -> RawState:
+        """Read the world (world frame); the ego's row is our own state (or SUMO's, when it drives)."""
+        w, p = self.world, self.cfg.ego
+        veh = w.vehicles_near_ego()
+        ego = self.driver.pose(w)
+        if self.seq > 0:
+            self.distance_m += math.hypot(ego.x_m - self.ego.x_m, ego.y_m - self.ego.y_m)
+        self.ego = ego
+        rows = np.stack([veh.x, veh.y, veh.yaw, veh.speed, veh.length, veh.width, veh.speed_limit], 1)  # VEHICLE_COLUMNS
+        rows[0, :6] = (ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, p.length_m, p.width_m)
+        peds = w.pedestrians_near(ego.x_m, ego.y_m, OBS_RADIUS_M)
+        return RawState(t_s=self.t_s, veh_ids=veh.ids, veh=rows, pedestrians=peds, light_states=_light_rows(w, self.roadmap))
+
+    def plan(self, raw: RawState) -> Target | None:
+        """The Scene of this tick to the planner; None when SUMO drives."""
+        ego, scen = self.ego, self.scen
+        self.progress = self.route.project(ego.x_m, ego.y_m, self.progress)
+        scene = build_scene(self.run_id, self.seq, raw, self.roadmap, self.route, self.progress, scen.goal_xy_m,
+                            self.ids, scen.name, self.cfg.seed, self.dt_s)
+        _call(self.hooks, "on_scene", scene)
+        t0 = time.perf_counter()
+        target = self.driver.plan(scene)
+        if target is not None:
+            self.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+            _call(self.hooks, "on_target", scene, target)
+        return target
+
+    def act(self, target: Target | None) -> None:
+        self.driver.act(self.world, target, self.dt_s)
+        self.world.step()
+
+    def judge(self, raw: RawState) -> str | None:
+        """The outcome rules on the state after the step; the outcome once decided."""
+        ego = self.ego
+        ego_box = raw.veh[0, VEHICLE_BOX]
+        hits = self.world.ego_collisions()
+        hits += [raw.veh_ids[1 + i] for i in ego_hits(ego_box, raw.veh[1:, VEHICLE_BOX])]
+        hits += [f"pedestrian{i}" for i in ego_hits(ego_box, raw.pedestrians[:, PEDESTRIAN_BOX])]
+        gd = goal_distance(ego.x_m, ego.y_m, self.scen.goal_xy_m)
+        self.min_goal_m = min(self.min_goal_m, gd)
+        return self.tracker.update(self.t_s, self.dt_s, ego.speed_mps, gd, hits,
+                                   self.roadmap.lateral_offset(ego.x_m, ego.y_m))
+
+    def result(self, outcome: str, detail: str) -> EpisodeResult:
+        t = self.t_s
+        lat = self.latencies_ms
+        return EpisodeResult(
+            scenario=self.scen.name, seed=self.cfg.seed, planner=self.cfg.planner, run_id=self.run_id,
+            outcome=outcome, detail=detail, sim_time_s=round(t, 3), ticks=self.seq,
+            distance_m=round(self.distance_m, 3),
+            mean_speed_mps=round(self.distance_m / t, 4) if t > 0 else 0.0,
+            min_goal_distance_m=round(self.min_goal_m, 3) if math.isfinite(self.min_goal_m) else None,
+            config=self.config,
+            wall=WallStats(latency_ms_p50=round(_percentile(lat, 50), 4), latency_ms_p99=round(_percentile(lat, 99), 4),
+                           planner_stats=self.driver.stats()))
+
+
+def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_info: dict) -> dict[str, Any]:
+    """The `config` section of episode.json: everything that decided the episode."""
+    return {"episode": {k: v for k, v in asdict(cfg).items() if k != "ego"}, "ego": asdict(cfg.ego),
+            "rules": asdict(rules), "planner": planner_info,
+            "scenario": {"name": scen.name, "ego_route": list(scen.ego_route), "goal_xy_m": list(scen.goal_xy_m),
+                         "warmup_s": scen.warmup_s}}
+
+
 def _call(hooks: Sequence[Any], name: str, *args: Any) -> None:
     for h in hooks:
         fn = getattr(h, name, None)
@@ -70,134 +325,6 @@ def _percentile(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else 0.0
 
 
-def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = (), scenario: Any | None = None,
-                workdir: Path | None = None) -> dict:
-    """Run one episode and return its result (the content of episode.json).
-
-    `scenario`: a `sumo_scenarios.Scenario`; loaded by name from `cfg.scenario` if None.
-    Raises SumoError (clear message) if SUMO cannot start or the ego cannot be inserted.
-    """
-    import sumo_scenarios  # noqa: PLC0415
-    from bridge import traffic  # noqa: PLC0415
-
-    scen = scenario if scenario is not None else sumo_scenarios.load(cfg.scenario)
-    time_limit = float(cfg.time_limit_s or scen.time_limit_s)
-    rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit)
-    run_id = cfg.run_id or f"{scen.name}-s{cfg.seed}-{cfg.planner}"
-    wall0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="p2dbm-") as tmp:
-        route_file = traffic.write_routes(scen, cfg.seed, Path(workdir or tmp) / "routes.rou.xml",
-                                          duration_s=scen.warmup_s + time_limit + 30.0)
-        roadmap = RoadMap.load(scen.net_file)
-        route = route_polyline(scen.net_file, scen.ego_route, scen.ego_depart_lane, scen.ego_depart_pos_m, scen.goal_xy_m)
-        world = SumoWorld(traffic.sumo_args(scen, route_file, cfg.seed))
-        try:
-            result = _loop(cfg, scen, planner, hooks, world, roadmap, route, rules, run_id, time_limit)
-        finally:
-            world.close()
-    result["wall"]["wall_time_s"] = round(time.perf_counter() - wall0, 3)
-    _call(hooks, "on_end", result)
-    return result
-
-
-def _loop(cfg, scen, planner, hooks, world: SumoWorld, roadmap: RoadMap, route, rules: RuleConfig, run_id: str,
-          time_limit: float) -> dict:
-    dt = cfg.dt_s
-    p = cfg.ego
-    for _ in range(int(round(scen.warmup_s / dt))):
-        world.step()
-    sumo_driven = planner is None
-    world.add_ego("ego_route", scen.ego_depart_lane, scen.ego_depart_pos_m, sumo_driven=sumo_driven)
-    x, y, yaw, _ = world.ego_pose()
-    ego = EgoState(x, y, yaw, 0.0)
-    if not sumo_driven:
-        world.place_ego(ego.x_m, ego.y_m, ego.yaw_rad, 0.0, p.length_m)
-    pid = PIDStage(p)
-    tracker = OutcomeTracker(rules)
-    ids = IdTable()
-    config = {"episode": {k: v for k, v in asdict(cfg).items() if k != "ego"}, "ego": asdict(p),
-              "rules": asdict(rules), "scenario": {"name": scen.name, "ego_route": list(scen.ego_route),
-                                                   "goal_xy_m": list(scen.goal_xy_m), "warmup_s": scen.warmup_s}}
-    if planner is not None:
-        planner.reset(run_id, cfg.seed)
-        info = getattr(planner, "info", None)
-        config["planner"] = info() if callable(info) else {"planner": cfg.planner}
-    else:
-        config["planner"] = {"planner": SUMO_PLANNER, "model": "SUMO Krauss + LC2013 (bridge-side)"}
-    _call(hooks, "on_start", run_id, scen.name, cfg.seed, config)
-
-    latencies: list[float] = []
-    distance = 0.0
-    progress = 0
-    seq = 0
-    t = 0.0
-    outcome, detail = None, ""
-    min_goal = math.inf
-    while True:
-        veh = world.vehicles_near_ego()
-        if sumo_driven:
-            x, y, yaw, v = world.ego_pose()
-            ego = EgoState(x, y, yaw, v)
-        rows = np.stack([veh.x, veh.y, veh.yaw, veh.speed, veh.length, veh.width, veh.speed_limit], 1)
-        rows[0, :6] = (ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, p.length_m, p.width_m)
-        peds = world.pedestrians_near(ego.x_m, ego.y_m, 50.0)
-        if seq > 0:
-            hits = world.ego_collisions()
-            boxes = rows[1:, [0, 1, 2, 4, 5]]
-            hits += [veh.ids[1 + i] for i in ego_hits(rows[0, [0, 1, 2, 4, 5]], boxes)]
-            hits += [f"pedestrian{i}" for i in ego_hits(rows[0, [0, 1, 2, 4, 5]], peds[:, [0, 1, 2, 4, 5]])]
-            gd = goal_distance(ego.x_m, ego.y_m, scen.goal_xy_m)
-            min_goal = min(min_goal, gd)
-            outcome = tracker.update(t, dt, ego.speed_mps, gd, hits, roadmap.lateral_offset(ego.x_m, ego.y_m))
-            if outcome:
-                detail = tracker.detail
-                break
-        progress = route.project(ego.x_m, ego.y_m, progress)
-        lights = _light_rows(world, roadmap)
-        raw = RawState(t_s=t, veh_ids=veh.ids, veh=rows, pedestrians=peds, light_states=lights)
-        scene = build_scene(run_id, seq, raw, roadmap, route, progress, scen.goal_xy_m, ids, scen.name, cfg.seed, dt)
-        _call(hooks, "on_scene", scene)
-        if not sumo_driven:
-            t0 = time.perf_counter()
-            try:
-                target = planner.plan(scene)
-            except Exception as e:  # noqa: BLE001
-                if not _is_unavailable(e):
-                    raise
-                outcome, detail = "planner_unavailable", str(e)
-                break
-            latencies.append((time.perf_counter() - t0) * 1e3)
-            _call(hooks, "on_target", scene, target)
-            accel, steer = pid.control(ego, target.x_m, target.y_m, target.yaw_rad, target.speed_mps, dt,
-                                       has_plan=len(target.plan) > 0)
-            new = step_bicycle(ego, accel, steer, dt, p)
-            distance += math.hypot(new.x_m - ego.x_m, new.y_m - ego.y_m)
-            ego = new
-            world.place_ego(ego.x_m, ego.y_m, ego.yaw_rad, ego.speed_mps, p.length_m)
-        world.step()
-        if sumo_driven:
-            if not world.ego_present():
-                outcome, detail = "success", "SUMO ego finished its route"
-                break
-            nx, ny, _, _ = world.ego_pose()
-            distance += math.hypot(nx - ego.x_m, ny - ego.y_m)
-        seq += 1
-        t = round(seq * dt, 6)
-
-    stats = planner.stats() if planner is not None and callable(getattr(planner, "stats", None)) else {}
-    result = {
-        "scenario": scen.name, "seed": cfg.seed, "planner": cfg.planner, "run_id": run_id,
-        "outcome": outcome, "detail": detail, "sim_time_s": round(t, 3), "ticks": seq,
-        "distance_m": round(distance, 3), "mean_speed_mps": round(distance / t, 4) if t > 0 else 0.0,
-        "min_goal_distance_m": round(min_goal, 3) if math.isfinite(min_goal) else None,
-        "config": config,
-        # wall-clock and transport figures: everything outside "wall" is deterministic per seed
-        "wall": {"latency_ms_p50": round(_percentile(latencies, 50), 4),
-                 "latency_ms_p99": round(_percentile(latencies, 99), 4), "planner_stats": stats},
-    }
-    return result
-
-
 def _is_unavailable(e: BaseException) -> bool:
     """PlannerUnavailable from here or from the Zenoh client (bridge.client), by class name so
     this module does not import the client."""
@@ -205,6 +332,7 @@ def _is_unavailable(e: BaseException) -> bool:
 
 
 def _light_rows(world: SumoWorld, roadmap: RoadMap) -> np.ndarray:
+    """[L, 3] red, yellow, green of each of roadmap.lights."""
     if not roadmap.lights:
         return np.zeros((0, 3))
     states = world.light_states(sorted({t for t, _ in roadmap.lights}))
@@ -215,14 +343,16 @@ def _light_rows(world: SumoWorld, roadmap: RoadMap) -> np.ndarray:
     return out
 
 
-def write_episode(result: dict, out_dir: Path) -> Path:
+def write_episode(result: EpisodeResult | Mapping[str, Any], out_dir: Path) -> Path:
     """Write episode.json atomically (a partial file never replaces a finished one)."""
+    doc = result.to_dict() if isinstance(result, EpisodeResult) else dict(result)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "episode.json"
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    tmp.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
     tmp.replace(path)
     return path
 
 
-__all__ = ["EpisodeConfig", "PlannerUnavailable", "SumoError", "run_episode", "write_episode", "SUMO_PLANNER"]
+__all__ = ["EpisodeConfig", "EpisodeResult", "PlannerUnavailable", "SumoError", "WallStats", "run_episode",
+           "write_episode", "SUMO_PLANNER"]

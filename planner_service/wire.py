@@ -84,6 +84,11 @@ def col(block: str, name: str) -> int:
     return BLOCKS[block][0].index(name)
 
 
+def cols(block: str, *names: str) -> list[int]:
+    """Indices of several columns, e.g. a box: cols("vehicles", "x_m", "y_m", "yaw_rad", "length_m", "width_m")."""
+    return [col(block, n) for n in names]
+
+
 @dataclass
 class Scene:
     """One tick of the world as a planner sees it.

@@ -25,14 +25,14 @@ def p2dbm(*args, timeout=120):
 @pytest.mark.parametrize("name", sumo_scenarios.names())
 def test_short_episode_of_every_scenario(name):
     r = run_episode(EpisodeConfig(name, 0, "autopilot", time_limit_s=20.0), planners.make("autopilot"))
-    assert r["outcome"] in OUTCOMES
-    assert 0 < r["sim_time_s"] <= 20.0
-    assert r["ticks"] == round(r["sim_time_s"] / 0.1)
-    assert r["distance_m"] > 1.0  # the ego moved
+    assert r.outcome in OUTCOMES
+    assert 0 < r.sim_time_s <= 20.0
+    assert r.ticks == round(r.sim_time_s / 0.1)
+    assert r.distance_m > 1.0  # the ego moved
 
 
 def strip_wall(result):
-    return json.dumps({k: v for k, v in result.items() if k != "wall"}, sort_keys=True)
+    return json.dumps({k: v for k, v in result.to_dict().items() if k != "wall"}, sort_keys=True)
 
 
 def test_same_seed_gives_identical_results(tmp_path):
@@ -48,7 +48,7 @@ def test_same_seed_gives_identical_results(tmp_path):
 
 def test_sumo_driver_runs():
     r = run_episode(EpisodeConfig("onramp_yield", 0, "sumo", time_limit_s=10.0), None)
-    assert r["outcome"] in OUTCOMES and r["distance_m"] > 1.0
+    assert r.outcome in OUTCOMES and r.distance_m > 1.0
 
 
 def test_cli_run_writes_episode_and_gif(tmp_path):

@@ -28,7 +28,7 @@ def remote_autopilot():
 @pytest.mark.parametrize("name", sumo_scenarios.names())
 def test_zenoh_equals_inproc(remote_autopilot, name):
     cfg = EpisodeConfig(name, 0, "autopilot", time_limit_s=12.0)
-    a = run_episode(cfg, planners.make("autopilot"))
-    b = run_episode(cfg, remote_autopilot)
+    a = run_episode(cfg, planners.make("autopilot")).to_dict()
+    b = run_episode(cfg, remote_autopilot).to_dict()
     assert {k: a[k] for k in KEYS} == {k: b[k] for k in KEYS}
     assert b["wall"]["planner_stats"]["transport"] == "zenoh"
