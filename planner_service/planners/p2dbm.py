@@ -31,7 +31,7 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
-from planner_service.planners.route_proposals import ProposalConfig, route_proposals
+from planner_service.planners.route_proposals import ProposalConfig, current_lane, leaves_lane, route_proposals
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -48,6 +48,7 @@ class P2DBMConfig:
     proposals: bool = False  # route-following proposals are candidates (ours)
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
+    keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     threads: int = 0  # torch threads (0 = leave torch's default)
@@ -63,6 +64,7 @@ class P2DBMConfig:
         # --planner-kw gives numbers or strings; tuples come from code
         object.__setattr__(self, "accels_mps2", _floats(self.accels_mps2))
         object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
+        object.__setattr__(self, "keep_lane_accels_mps2", _floats(self.keep_lane_accels_mps2))
 
     @property
     def proposal_config(self) -> ProposalConfig:
@@ -189,7 +191,13 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
     if cfg.proposals:
         route = scene.route[scene.route_mask, :2]
         limit = float(scene.vehicles[0, 6])
-        prop = route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)  # [P, L, 4] metres
+        prop = [route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
+        if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
+            lane = current_lane(scene.road[scene.road_mask])
+            if leaves_lane(route, lane, max(v0 * T * step_s, 20.0)):
+                keep = ProposalConfig(cfg.keep_lane_accels_mps2, (0.0,))
+                prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
+        prop = np.concatenate(prop)
         n_prop = len(prop)
         if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose
             plans[0] = np.concatenate([plans[0], np.repeat(plans[0][:, -1:], L - H, 1)], 1)

@@ -110,3 +110,52 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
             out[c] = np.stack([xy[pick, 0], xy[pick, 1], heading[pick], v[pick]], 1)
             c += 1
     return out
+
+
+def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> np.ndarray:
+    """The centreline [n, 2] of the lane the ego is in, traced forwards through the road
+    points (ego frame, metres; road [R, 8+] x, y, yaw, lane_width, in_junction, ...): from the
+    lane point nearest the ego, repeatedly the nearest point ahead that lies on the current
+    heading's line (within a third of a lane) with about the same heading. The trace stops at
+    a junction (the lanes through it overlap) or where no point continues the lane; an empty
+    array if the ego is in no lane or in a junction."""
+    if len(road) == 0:
+        return np.zeros((0, 2))
+    xy, yaw, width, junction = road[:, :2].astype(np.float64), road[:, 2], road[:, 3], road[:, 4] > 0.5
+    c, s = np.cos(yaw), np.sin(yaw)
+    lat = -s * (0 - xy[:, 0]) + c * (0 - xy[:, 1])  # the ego's offset from each point's line
+    along = c * (0 - xy[:, 0]) + s * (0 - xy[:, 1])
+    dy = np.abs((yaw + np.pi) % (2 * np.pi) - np.pi)
+    here = (np.abs(lat) < width / 2) & (np.abs(along) < step_max_m) & (dy < 0.6) & ~junction
+    if not here.any():
+        return np.zeros((0, 2))
+    i = int(np.flatnonzero(here)[np.argmin(np.abs(along[here]) + np.abs(lat[here]))])
+    p, h = xy[i] + along[i] * np.array([c[i], s[i]]), float(yaw[i])  # the lane centre beside the ego
+    pts, total = [p], 0.0
+    while total < length_m:
+        ch, sh = np.cos(h), np.sin(h)
+        d = xy - p
+        a = ch * d[:, 0] + sh * d[:, 1]
+        lt = -sh * d[:, 0] + ch * d[:, 1]
+        turn = np.abs((yaw - h + np.pi) % (2 * np.pi) - np.pi)
+        ok = (a > 0.5) & (a < step_max_m) & (np.abs(lt) < width / 3) & (turn < 0.3)
+        if not ok.any():
+            break
+        j = int(np.flatnonzero(ok)[np.argmin(a[ok])])
+        if junction[j]:
+            break
+        total += float(np.hypot(*(xy[j] - p)))
+        p, h = xy[j], float(yaw[j])
+        pts.append(p)
+    return np.asarray(pts)
+
+
+def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m: float = 1.0) -> bool:
+    """Does the route leave the traced lane within `ahead_m` of the lane's start (i.e. is a
+    lane-keeping proposal different from following the route)? Needs a lane of >= 2 points."""
+    if len(lane_xy) < 2 or len(route_xy) < 2:
+        return False
+    pts, s = _polyline(lane_xy)
+    near = pts[s <= ahead_m]
+    d = np.min(np.hypot(*(near[:, None] - np.asarray(route_xy)[None, :, :2]).transpose(2, 0, 1)), 1)
+    return bool(d.max() > tol_m)
