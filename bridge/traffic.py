@@ -109,7 +109,9 @@ def write_routes(scenario: Scenario, seed: int, path: Path, duration_s: float) -
 def sumo_args(scenario: Scenario, route_file: Path, seed: int) -> list[str]:
     """SUMO options for a headless, deterministic run (no binary name); each option once."""
     opts = {
-        "-n": str(scenario.net_file), "-r": str(route_file), "--seed": str(seed),
+        "-n": str(scenario.net_file), "--seed": str(seed),
+        # ours first (the ego's vType and route), then a BYO network's own demand (bridge/byo.py)
+        "-r": ",".join([str(route_file), *map(str, getattr(scenario, "route_files", ()))]),
         "--step-length": "0.1", "--default.action-step-length": "0.1", "--no-step-log": "true",
         "--time-to-teleport": "-1", "--collision.action": "warn", "--collision.check-junctions": "true",
         "--collision.mingap-factor": "0", "--no-warnings": "true",

@@ -29,7 +29,7 @@ CASES = [
     (["run", "--out", "/proc/nope"], "--out /proc/nope: cannot write there"),
     (["run", "--render", "/proc/x.gif", "--inproc"], "--render /proc/x.gif: cannot write there"),
     (["run", "--record", "/proc/x.mcap"], "--record /proc/x.mcap: cannot write there"),
-    (["run", "--from", "E1", "--to", "E9"], "--from/--to need --net"),
+    (["run", "--from", "E1", "--to", "E9"], "--from/--to/--routes need --net"),
     (["run", "--scenario", "nope"], "unknown scenario 'nope'"),
     (["run", "--planner", "nope", "--inproc"], "unknown planner 'nope'"),
     (["run", "--planner", "nope"], "not a planner this installation can start"),

@@ -2,6 +2,7 @@
 
     p2dbm run --scenario onramp_short --seed 0 --planner autopilot --inproc --out runs/x [--render x.gif]
     p2dbm run --net my.net.xml --from E1 --to E9 --planner autopilot --inproc --out runs/byo
+    p2dbm run --sumocfg city.sumocfg --from E1 --to E9 --planner autopilot --inproc   (its own demand)
 
 Every argument is checked before SUMO or Zenoh starts (a mistake: one line, exit 2);
 episode.json is written before the Zenoh session closes, so a hung peer cannot lose it.
@@ -39,17 +40,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     byo.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
     byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
     byo.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
-    byo.add_argument("--flow-rate", type=float_in(0, 3), default=0.3, metavar="VPS",
-                     help="vehicles/s per lane on the ego's route (BYO)")
+    byo.add_argument("--routes", type=Path, action="append", default=[], metavar="FILE.rou.xml",
+                     help="the network's own demand (repeatable); without it, seeded flows on every lane "
+                          "that feeds or crosses the ego's path")
+    byo.add_argument("--sumocfg", type=Path, default=None, metavar="FILE.sumocfg",
+                     help="a SUMO config: its net-file (unless --net) and route-files (unless --routes)")
+    byo.add_argument("--flow-rate", type=float_in(0, 3), default=0.5, metavar="VPS",
+                     help="seeded BYO traffic: vehicles/s per lane (default 0.5, about a saturated lane)")
     client.add_run_arguments(p)  # the Zenoh side adds its own flags
 
 
 def _scenario(args: argparse.Namespace):
     import sumo_scenarios  # noqa: PLC0415
 
-    if args.net is None:
-        if args.from_edge or args.to_edge:
-            raise UserError("--from/--to need --net FILE.net.xml (a scenario has its own route)")
+    if args.net is None and args.sumocfg is None:
+        if args.from_edge or args.to_edge or args.routes:
+            raise UserError("--from/--to/--routes need --net FILE.net.xml or --sumocfg (a scenario has its own route)")
         try:
             return sumo_scenarios.load(args.scenario)
         except ValueError as e:
@@ -57,7 +63,8 @@ def _scenario(args: argparse.Namespace):
     from bridge.byo import byo_scenario  # noqa: PLC0415
 
     try:
-        return byo_scenario(args.net, args.from_edge, args.to_edge, args.flow_rate, args.time_limit or 60.0)
+        return byo_scenario(args.net, args.from_edge, args.to_edge, args.flow_rate, args.time_limit,
+                            routes=tuple(args.routes), sumocfg=args.sumocfg)
     except (ValueError, FileNotFoundError) as e:
         raise UserError(str(e)) from None
 
