@@ -49,13 +49,14 @@ class P2DBMConfig:
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
+    cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     threads: int = 0  # torch threads (0 = leave torch's default)
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
-        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1:
+        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1 or self.cv_samples < 0:
             raise ValueError("samples, plan_steps and replan_every must be >= 1")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
@@ -100,13 +101,17 @@ class Candidates:
     """Step 2. C ego candidates x N samples = B rollouts, candidate-major (b = c * N + n).
     z [B, A]: every vehicle's mode (the ego's: its learned mode, or 0 for a proposal);
     fixed [B, T, 4] (scaled ego frame) the proposal each rollout's ego replays, with
-    is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed)."""
+    is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed);
+    cv [B]: the rollouts whose other vehicles keep their speed and heading instead (the last
+    cfg.cv_samples of every candidate's N samples: a check against drivers that do not react
+    as the model predicts)."""
 
     z: Any
     fixed: Any
     is_fixed: Any
     plans: np.ndarray
     samples: int
+    cv: Any = None
 
 
 @dataclass
@@ -204,15 +209,18 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         plans.append(prop)
         ego_modes += [0] * n_prop
     C = len(ego_modes)
+    N = N + cfg.cv_samples
+    draws = torch.cat([draws, draws[:1].expand(cfg.cv_samples, -1)])  # a CV rollout's modes do not matter
     z = draws.repeat(C, 1)  # [B, A]
     z[:, 0] = torch.as_tensor(ego_modes).repeat_interleave(N)
+    cv = (torch.arange(N) >= N - cfg.cv_samples).repeat(C)
     is_fixed = torch.zeros(C, dtype=torch.bool)
     is_fixed[C - n_prop:] = n_prop > 0
     fixed = torch.zeros(C, T, 4)
     if n_prop:
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
         fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
-    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N)
+    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv)
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
@@ -232,6 +240,8 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
     cv_step = step_s / model.fc.scale_m
     alive = torch.ones(B, dtype=torch.bool)
+    cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
+    replayed = cand.is_fixed & cv  # nobody in these rollouts needs the model
     out = []
     for t in range(steps):
         if t == 0:
@@ -239,14 +249,18 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
         elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
             delta = torch.zeros(B, A, 4)
             ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
-            if alive.all():
+            run = alive & ~replayed
+            if run.all():
                 delta = model.rollout_step(veh, vmask, ctx, cand.z)
-            elif alive.any():
-                delta[alive] = model.rollout_step(veh[alive], vmask[alive], _rows(ctx, alive), cand.z[alive])
+            elif run.any():
+                delta[run] = model.rollout_step(veh[run], vmask[run], _rows(ctx, run), cand.z[run])
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
+        elif cv.any():
+            delta = delta.clone()
+            delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], cv_step)
         nxt = advance(veh, delta * vmask[..., None])
         nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
         prev, veh = veh, torch.where(alive[:, None, None], nxt, veh)
