@@ -1,0 +1,45 @@
+"""Route-anchored proposals and the lane tracer (numpy, no SUMO)."""
+import numpy as np
+
+from planner_service.planners.route_proposals import ProposalConfig, current_lane, leaves_lane, route_proposals
+
+
+def two_lanes():
+    """Road points every 4 m of a straight two-lane road along +x (lanes at y = 0 and 3.5)."""
+    xs = np.arange(-40.0, 120.0, 4.0)
+    rows = []
+    for y in (0.0, 3.5):
+        for x in xs:
+            rows.append((x, y, 0.0, 3.5, 0.0, 1.0, 1.0, 13.9))
+    return np.asarray(rows)
+
+
+def test_proposals_follow_the_route_with_their_speed_profiles():
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
+    p = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((-7.0, 0.0, 3.0), (0.0,)))
+    assert p.shape == (3, 8, 4)
+    assert np.allclose(p[..., 1], 0.0, atol=1e-6) and np.allclose(p[..., 2], 0.0, atol=1e-6)
+    brake, keep, accel = p
+    assert brake[-1, 3] == 0.0 and abs(brake[-1, 0] - 10.0 ** 2 / (2 * 7.0)) < 0.2  # stops in v^2 / 2a
+    assert np.allclose(keep[:, 0], 10.0 * 0.5 * np.arange(1, 9), atol=1e-6)
+    assert accel[:, 3].max() <= 13.9 + 1e-9  # never above the limit
+
+
+def test_a_lateral_offset_is_reached_while_rolling():
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
+    p = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (3.5,)))[0]
+    assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] - 3.5) < 1e-6  # smooth, then on the offset
+    still = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (3.5,)))[0]
+    assert np.allclose(still[:, :3], 0.0, atol=1e-6)  # no sideways motion at standstill
+
+
+def test_current_lane_is_traced_and_a_lane_change_is_seen():
+    road = two_lanes()
+    lane = current_lane(road)
+    assert len(lane) > 10 and np.allclose(lane[:, 1], 0.0) and lane[-1, 0] >= 75.0
+    ahead = np.arange(0.0, 100.0, 2.0)
+    stay = np.stack([ahead, np.zeros_like(ahead)], 1)
+    change = np.stack([ahead, np.clip((ahead - 10.0) / 20.0, 0, 1) * 3.5], 1)
+    assert not leaves_lane(stay, lane, 40.0)
+    assert leaves_lane(change, lane, 40.0)
+    assert len(current_lane(road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]))) == 0  # no lane under the ego
