@@ -1,6 +1,6 @@
 """Training throughput (samples/s) of the cpu and paper presets on this machine.
 
-    python benchmarks/bench_train.py [--data DIR] [--threads 2] [--steps 10]
+    python benchmarks/bench_train.py [--data DIR | --store DIR] [--threads 2] [--steps 10]
 
 Without --data it uses synthetic scenes (tests/synthetic.py). Prints p50 / p90 step time and
 samples/s per preset and batching (forward + backward + AdamW step, batch of the preset), for
@@ -8,6 +8,7 @@ random batches and for the training loop's batches of similar scene size (`--bat
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 import time
@@ -21,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", type=Path, help="collection dir (default: synthetic)")
+    ap.add_argument("--store", type=Path, help="an existing sample store (its feature config is used)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--presets", default="cpu,paper")
@@ -37,13 +39,14 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     data = args.data
-    if data is None:
+    if data is None and args.store is None:
         from tests.synthetic import write_collection
 
         data = write_collection(Path(tempfile.mkdtemp()) / "syn", range(0, 30), range(100, 102), n_scenes=20)
     for name in args.presets.split(","):
         p = preset(name)
-        store = Store(ensure_store(data, p.features, progress=False), "train")
+        store = Store(args.store or ensure_store(data, p.features, progress=False), "train")
+        p = dataclasses.replace(p, features=store.features)
         n_veh = np.asarray(store.fields["veh_mask"]).sum(1)
         bs = p.train.batch_size
         for batching in args.batching.split(","):
