@@ -21,6 +21,7 @@ CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_
               "min_gap_m", "min_ttc_s", "latency_ms_p50", "latency_ms_p99", "detail")
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
 BACKENDS = ("process", "ray")
+SPAWN_TIMEOUT_S = 300.0  # a spawned learned planner imports torch and loads its checkpoint (slow on a busy machine)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,7 @@ def served_planners(names: list[str], zenoh: ZenohLink, checkpoint: str | None =
                 link = client.Link(ccfg)
                 link.discovery.settle(link.session, link.endpoints)
             child = client.find_or_spawn(link.session, link.discovery, name, link.namespace, link.endpoints.reachable,
-                                         spawn=spawn, serve_args=ccfg.serve_args())
+                                         spawn=spawn, serve_args=ccfg.serve_args(), spawn_timeout_s=SPAWN_TIMEOUT_S)
             if child is not None:
                 spawned.append(child)
                 started.append(name)

@@ -39,9 +39,11 @@ def _num(v: str) -> float | None:
 
 def load_rows(paths: list[Path]) -> tuple[list[dict], list[str]]:
     """Rows of every results.csv under `paths` (a file, a folder holding one, or a folder whose
-    subfolders hold one). A (planner, scenario, seed) seen twice keeps its first row.
-    -> (rows, notes); ValueError with one line if a path holds no results.csv."""
+    subfolders hold one; a folder without one is noted and skipped). A (planner, scenario,
+    seed) seen twice keeps its first row. -> (rows, notes); ValueError (one line) if there is
+    no results.csv at all."""
     files: list[Path] = []
+    notes: list[str] = []
     for p in paths:
         p = Path(p)
         if p.is_file():
@@ -51,8 +53,10 @@ def load_rows(paths: list[Path]) -> tuple[list[dict], list[str]]:
         elif p.is_dir() and sorted(p.glob("*/results.csv")):
             files += sorted(p.glob("*/results.csv"))
         else:
-            raise ValueError(f"{p}: no results.csv there (run `p2dbm eval --out {p}` first)")
-    rows, seen, notes = [], set(), []
+            notes.append(f"{p}: no results.csv there (yet), skipped")
+    if not files:
+        raise ValueError(f"no results.csv in {', '.join(map(str, paths))} (run `p2dbm eval --out DIR` first)")
+    rows, seen = [], set()
     for f in files:
         with f.open(newline="") as fh:
             for r in csv.DictReader(fh):

@@ -66,8 +66,9 @@ def test_load_rows_refuses_a_folder_without_results_and_skips_duplicates(tmp_pat
         load_rows([tmp_path / "nothing"])
     write_csv(tmp_path / "a" / "results.csv", [row("p", "x", 0, "success")])
     write_csv(tmp_path / "b" / "results.csv", [row("p", "x", 0, "crash")])
-    rows, notes = load_rows([tmp_path / "a", tmp_path / "b"])
-    assert [r["outcome"] for r in rows] == ["success"] and len(notes) == 1
+    (tmp_path / "c").mkdir()  # a planner folder still running: no results.csv yet
+    rows, notes = load_rows([tmp_path / "a", tmp_path / "b", tmp_path / "c"])
+    assert [r["outcome"] for r in rows] == ["success"] and len(notes) == 2 and "skipped" in notes[1]
 
 
 def test_summarize_cli_bad_folder_is_one_line_exit_2(tmp_path):
