@@ -420,6 +420,9 @@ class P2DBMPlanner(Planner):
 # 0.5 s (the model's step), holding the plan in between, so that the 200-episode grid fits this
 # CPU. The paper's: --planner-kw samples=8 --planner-kw replan_every=1.
 BENCHMARK = {"samples": 4, "replan_every": 5}
+# p2dbm_route's lane-keeping profiles where the route changes lanes (chosen on seeds >= 100:
+# results/selection/route_keep 30/30, cross_to_exit seeds 100-109 8/10 against 7/10 without)
+ROUTE_KEEP_LANE_MPS2 = (-7.0, -3.0, 0.0, 2.0)
 
 
 @register("p2dbm")
@@ -439,4 +442,5 @@ def _open_loop(**kw: Any) -> Planner:
 def _p2dbm_route(**kw: Any) -> Planner:
     """Ours, beyond the paper: route-following proposals rolled out against the learned,
     reactive others (the learned ego modes are the wrong candidate set on this suite)."""
-    return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False, **kw})
+    return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
+                                               "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2, **kw})
