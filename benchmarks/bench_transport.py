@@ -2,7 +2,7 @@
 
     p2dbm bench transport [--n 2000]        (or: python benchmarks/bench_transport.py)
 
-Scene: 50 vehicles, 1000 road points (wire.synthetic_scene). Prints p50/p99 of
+Scene: 50 vehicles, 1000 road points (tests/synthetic.py). Prints p50/p99 of
   encode / decode             the scene codec alone (wire.encode_scene / decode_scene)
   bare get                    session.get of the scene to a queryable in another process that
                               answers a fixed target at once (zenoh's own floor on this machine)
@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner_service import wire  # noqa: E402
+from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 def _echo_factory():
@@ -144,7 +145,7 @@ def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene) -> list[
 def run(n: int = 2000, warmup: int = 200) -> dict:
     from planner_service import planners
 
-    scene = wire.synthetic_scene("bench", seq=1, vehicles=50, road=1000)
+    scene = synthetic_scene("bench", seq=1, vehicles=50, road=1000)
     payload = wire.encode_scene(scene)
     target = wire.encode_target(wire.Target("bench", 1, 1.0, 0.0, 0.0, 5.0, mode_values=wire.np.zeros(6, wire.np.float32),
                                             plan=wire.np.zeros((8, 4), wire.np.float32)))

@@ -178,10 +178,6 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
-def target_fields_dict(t: Target) -> dict[str, Any]:
-    return {f.name: getattr(t, f.name) for f in dataclasses.fields(t)}
-
-
 # ---- msgpack encoding: arrays as {dtype, shape, bytes}; never pickle ----
 class WireError(ValueError):
     """A payload that does not satisfy the contract. `code` is stable, for error replies."""
@@ -465,40 +461,3 @@ def sim_key(ns: str, run_id: str, kind: str) -> str:
 
 def sim_pattern(ns: str, run_id: str = "*", kind: str = "*") -> str:
     return f"{ns}/sim/{run_id}/{kind}"
-
-
-def synthetic_scene(run_id: str = "synthetic", seq: int = 0, vehicles: int = 50, road: int = 1000,
-                    seed: int = 0, caps: Caps = CAPS) -> Scene:
-    """A plausible, valid Scene with random content (tests and benchmarks; no SUMO needed).
-
-    Vehicles are scattered within OBS_RADIUS_M of the ego, road points along a few straight
-    lanes; every other block has a couple of rows."""
-    rng = np.random.default_rng(seed)
-    s = empty_scene(run_id, seq, caps)
-    s.scenario, s.seed, s.t_s = "synthetic", seed, round(seq * s.dt_s, 6)
-    v = s.vehicles
-    v[:vehicles, 0:2] = rng.uniform(-OBS_RADIUS_M, OBS_RADIUS_M, (vehicles, 2)) * 0.7
-    v[:vehicles, 2] = rng.uniform(-0.3, 0.3, vehicles)
-    v[:vehicles, 3] = rng.uniform(0, 15, vehicles)
-    v[:vehicles, 4:6] = (4.5, 1.8)
-    v[:vehicles, 6] = 13.9
-    v[0, 0:3] = 0.0
-    s.vehicles_mask[:vehicles] = True
-    s.vehicle_ids[:vehicles] = np.arange(vehicles, dtype=np.int32)
-    r = s.road
-    lane = np.arange(road) % 4
-    r[:road, 0] = (np.arange(road) // 4) * ROAD_SPACING_M / 2 - ROAD_RADIUS_M
-    r[:road, 1] = (lane - 1.5) * 3.2
-    r[:road, 3] = 3.2
-    r[:road, 5] = lane < 3
-    r[:road, 6] = lane > 0
-    r[:road, 7] = 13.9
-    s.road_mask[:road] = True
-    for block, n in (("lights", 1), ("stops", 1), ("pedestrians", 2), ("route", 20)):
-        a = getattr(s, block)
-        a[:n, 0] = np.arange(1, n + 1) * ROUTE_SPACING_M
-        a[:n, 3:] = 1.0
-        getattr(s, block + "_mask")[:n] = True
-    s.goal[:] = (40.0, 0.0, 0.0)
-    s.ego_world[:] = (100.0, 50.0, 0.5, float(v[0, 3]))
-    return s

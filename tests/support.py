@@ -22,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner_service import planners, wire  # noqa: E402
 from planner_service.planners.base import Planner  # noqa: E402
+from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 class Echo(Planner):
@@ -58,7 +59,7 @@ def register_test_planners() -> None:
 
 # ---- malformed requests -----------------------------------------------------------------
 def _scene_dict(seq: int = 0) -> dict:
-    return msgpack.unpackb(wire.encode_scene(wire.synthetic_scene(seq=seq, vehicles=5, road=40)), raw=False)
+    return msgpack.unpackb(wire.encode_scene(synthetic_scene(seq=seq, vehicles=5, road=40)), raw=False)
 
 
 def _arr(a: np.ndarray) -> dict:

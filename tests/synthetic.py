@@ -1,5 +1,8 @@
-"""Synthetic scenes for tests (no SUMO): vehicles on straight or curved parallel lanes at
-constant speed, lane-centre road points, the ego's route. Writes the collection format of
+"""Synthetic scenes for tests and benchmarks (no SUMO).
+
+`synthetic_scene`: one valid Scene with random content (codec, transport and planner tests).
+`make_episode`: vehicles on straight or curved parallel lanes at constant speed, lane-centre
+road points, the ego's route; `write_collection` writes them in the collection format of
 `p2dbm collect` (DIR/{train,val}/<scenario>__s<seed>.scenes + DIR/manifest.json)."""
 from __future__ import annotations
 
@@ -10,9 +13,47 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from planner_service.wire import CAPS, ROAD_RADIUS_M, Scene, empty_scene, encode_scene, wrap_angle
+from planner_service.wire import (CAPS, OBS_RADIUS_M, ROAD_RADIUS_M, ROAD_SPACING_M, ROUTE_SPACING_M, Caps, Scene,
+                                  empty_scene, encode_scene, wrap_angle)
 
 STEP_M = 0.5  # lane polyline resolution
+
+
+def synthetic_scene(run_id: str = "synthetic", seq: int = 0, vehicles: int = 50, road: int = 1000,
+                    seed: int = 0, caps: Caps = CAPS) -> Scene:
+    """A plausible, valid Scene with random content (tests and benchmarks; no SUMO needed).
+
+    Vehicles are scattered within OBS_RADIUS_M of the ego, road points along a few straight
+    lanes; every other block has a couple of rows."""
+    rng = np.random.default_rng(seed)
+    s = empty_scene(run_id, seq, caps)
+    s.scenario, s.seed, s.t_s = "synthetic", seed, round(seq * s.dt_s, 6)
+    v = s.vehicles
+    v[:vehicles, 0:2] = rng.uniform(-OBS_RADIUS_M, OBS_RADIUS_M, (vehicles, 2)) * 0.7
+    v[:vehicles, 2] = rng.uniform(-0.3, 0.3, vehicles)
+    v[:vehicles, 3] = rng.uniform(0, 15, vehicles)
+    v[:vehicles, 4:6] = (4.5, 1.8)
+    v[:vehicles, 6] = 13.9
+    v[0, 0:3] = 0.0
+    s.vehicles_mask[:vehicles] = True
+    s.vehicle_ids[:vehicles] = np.arange(vehicles, dtype=np.int32)
+    r = s.road
+    lane = np.arange(road) % 4
+    r[:road, 0] = (np.arange(road) // 4) * ROAD_SPACING_M / 2 - ROAD_RADIUS_M
+    r[:road, 1] = (lane - 1.5) * 3.2
+    r[:road, 3] = 3.2
+    r[:road, 5] = lane < 3
+    r[:road, 6] = lane > 0
+    r[:road, 7] = 13.9
+    s.road_mask[:road] = True
+    for block, n in (("lights", 1), ("stops", 1), ("pedestrians", 2), ("route", 20)):
+        a = getattr(s, block)
+        a[:n, 0] = np.arange(1, n + 1) * ROUTE_SPACING_M
+        a[:n, 3:] = 1.0
+        getattr(s, block + "_mask")[:n] = True
+    s.goal[:] = (40.0, 0.0, 0.0)
+    s.ego_world[:] = (100.0, 50.0, 0.5, float(v[0, 3]))
+    return s
 
 
 def _lanes(rng: np.random.Generator, n: int, length_m: float = 500.0) -> list[np.ndarray]:
@@ -60,7 +101,7 @@ def make_episode(seed: int, n_scenes: int = 20, step_s: float = 0.5, n_lanes: in
         sc.ego_world = np.array([ego[0], ego[1], ego[2], agents[0][2]], np.float64)
         rows = []
         for vid, (p, (_, _, v)) in enumerate(zip(poses, agents)):
-            if p is None or math.hypot(p[0] - ego[0], p[1] - ego[1]) > 50.0:
+            if p is None or math.hypot(p[0] - ego[0], p[1] - ego[1]) > OBS_RADIUS_M:
                 continue
             xy, yaw = _to_ego(p[None, :2], np.array([p[2]]), ego)
             rows.append((vid, [xy[0, 0], xy[0, 1], yaw[0], v, 4.5, 1.8, 15.0]))

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from planner_service import planners
-from planner_service.wire import empty_scene, synthetic_scene, validate_target
+from planner_service.wire import empty_scene, validate_target
+from tests.synthetic import synthetic_scene
 
 LIMIT = 14.0
 

@@ -12,6 +12,7 @@ import pytest
 from bridge.client import Discovery, PlannerUnavailable, RemotePlanner, find_or_spawn
 from planner_service import transport, wire
 from tests.support import ROOT, open_hub, serve
+from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 
@@ -36,7 +37,7 @@ def _remote(hub, name="echo", **kw) -> RemotePlanner:
 
 
 def _scene(seq: int) -> wire.Scene:
-    return wire.synthetic_scene("run-1", seq=seq, vehicles=10, road=100)
+    return synthetic_scene("run-1", seq=seq, vehicles=10, road=100)
 
 
 def test_killed_service_mid_episode_ends_within_two_seconds(hub):
@@ -112,7 +113,7 @@ def test_no_spawn_refuses_and_spawn_starts_a_real_service(hub):
         assert child is not None and discovery.instances("autopilot")
         p = RemotePlanner(session, discovery, "autopilot", ns, timeout_s=5.0, spawned=child)
         p.reset("run-1", 0)
-        assert p.plan(wire.synthetic_scene("run-1")).seq == 0
+        assert p.plan(synthetic_scene("run-1")).seq == 0
         assert p.info()["planner"] == "autopilot"
         p.close()  # stops the child
         assert child.proc.returncode == 0

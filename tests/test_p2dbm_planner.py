@@ -11,7 +11,7 @@ from planner_service import planners  # noqa: E402
 from planner_service.model import checkpoint as ckpt  # noqa: E402
 from planner_service.model.config import preset  # noqa: E402
 from planner_service.model.network import P2DBM  # noqa: E402
-from planner_service.wire import synthetic_scene  # noqa: E402
+from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 @pytest.fixture(scope="module")

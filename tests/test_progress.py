@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from bridge.progress import ProgressLine
-from planner_service import wire
 from tests.support import ROOT
+from tests.synthetic import synthetic_scene
 
 
 def test_the_line_shows_sim_time_ticks_planner_ms_and_misses():
@@ -20,7 +20,7 @@ def test_the_line_shows_sim_time_ticks_planner_ms_and_misses():
     line = ProgressLine(out, stats=lambda: {"mode": "realtime", "deadline_misses": 3}, every_s=0.0)
     line.on_start("r", "onramp_yield", 4, {"rules": {"time_limit_s": 30.0}})
     for seq in range(3):
-        scene = wire.synthetic_scene("r", seq=seq, vehicles=3, road=10)
+        scene = synthetic_scene("r", seq=seq, vehicles=3, road=10)
         scene.t_s = seq * 0.1
         line.on_scene(scene)
         line.on_target(scene, None)

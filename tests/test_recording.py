@@ -7,8 +7,9 @@ import sys
 
 from bridge.commands.replay import replay
 from bridge.recording import McapRecorder, read_recording
-from planner_service import planners, wire
+from planner_service import planners
 from tests.support import ROOT
+from tests.synthetic import synthetic_scene
 
 
 def _record(path, n=12):
@@ -17,7 +18,7 @@ def _record(path, n=12):
     p.reset("rec-run", 0)
     rec.on_start("rec-run", "synthetic", 0, {"planner": {"planner": "autopilot"}})
     for seq in range(n):
-        s = wire.synthetic_scene("rec-run", seq=seq, seed=seq)
+        s = synthetic_scene("rec-run", seq=seq, seed=seq)
         rec.on_scene(s)
         rec.on_target(s, p.plan(s))
     rec.on_end({"run_id": "rec-run", "outcome": "timeout"})

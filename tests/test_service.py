@@ -10,6 +10,7 @@ import pytest
 
 from planner_service import transport, wire
 from tests.support import Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop
+from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 
@@ -44,16 +45,16 @@ def test_handle_without_network():
     from planner_service.service import PlannerService
 
     svc = PlannerService("echo", name="e1")
-    scene = wire.synthetic_scene("run-a", seq=4)
+    scene = synthetic_scene("run-a", seq=4)
     ok, body = svc.handle(wire.encode_scene(scene))
     assert ok and wire.decode_target(body).x_m == pytest.approx(1.04)
     ok, body = svc.handle(wire.encode_scene(scene), encoding="application/json")
     assert not ok and wire.decode_error(body).code == "bad_encoding"
     crash = PlannerService("echo")
     crash.kwargs = {"crash_at": 2}
-    ok, body = crash.handle(wire.encode_scene(wire.synthetic_scene("r", seq=2)))
+    ok, body = crash.handle(wire.encode_scene(synthetic_scene("r", seq=2)))
     assert not ok and wire.decode_error(body).code == "planner_error"
-    ok, _ = crash.handle(wire.encode_scene(wire.synthetic_scene("r", seq=3)))
+    ok, _ = crash.handle(wire.encode_scene(synthetic_scene("r", seq=3)))
     assert ok  # and it keeps serving the same run
 
 
@@ -63,7 +64,7 @@ def test_one_planner_per_run_reset_with_the_seed():
 
     svc = PlannerService("echo")
     for run in ("a", "b", "a"):
-        assert svc.handle(wire.encode_scene(wire.synthetic_scene(run, seq=1)))[0]
+        assert svc.handle(wire.encode_scene(synthetic_scene(run, seq=1)))[0]
     assert sorted(svc._runs) == ["a", "b"]
     assert isinstance(svc._runs["a"].planner, Echo)
 
@@ -84,11 +85,11 @@ def test_fuzz_every_malformed_request_gets_an_error_reply_then_a_valid_scene_wor
             codes[err.code] = codes.get(err.code, 0) + 1
             n += 1
         for enc in ("application/json", "zenoh/bytes", "application/msgpack;scene/2"):
-            (r,) = _get(session, key, wire.encode_scene(wire.synthetic_scene()), encoding=enc)
+            (r,) = _get(session, key, wire.encode_scene(synthetic_scene()), encoding=enc)
             assert wire.decode_error(r.err.payload.to_bytes()).code == "bad_encoding"
             n += 1
         assert n >= 1000 and len(codes) >= 8
-        scene = wire.synthetic_scene("after-fuzz", seq=3)
+        scene = synthetic_scene("after-fuzz", seq=3)
         (r,) = _get(session, key, wire.encode_scene(scene))
         assert r.ok is not None and str(r.ok.encoding) == wire.TARGET_ENCODING
         got, want = wire.decode_target(r.ok.payload.to_bytes()), echo_target(scene)

@@ -22,6 +22,7 @@ import pytest
 
 from planner_service import transport, wire
 from tests.support import ROOT
+from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("libsumo")
@@ -248,9 +249,9 @@ def test_first_reply_of_a_run_has_its_own_timeout():
             assert discovery.wait_for("echo", 30.0)
             p = RemotePlanner(session, discovery, "echo", ns, timeout_s=0.3, first_timeout_s=10.0)
             p.reset("run-1", 0)
-            assert p.plan(wire.synthetic_scene("run-1", seq=0, vehicles=5, road=10)).seq == 0
+            assert p.plan(synthetic_scene("run-1", seq=0, vehicles=5, road=10)).seq == 0
             with pytest.raises(PlannerUnavailable, match="unresponsive"):
-                p.plan(wire.synthetic_scene("run-1", seq=1, vehicles=5, road=10))
+                p.plan(synthetic_scene("run-1", seq=1, vehicles=5, road=10))
             p.close()
     finally:
         discovery.close()

@@ -9,10 +9,11 @@ import pytest
 
 from planner_service import wire
 from tests.support import malformed_requests
+from tests.synthetic import synthetic_scene
 
 
 def test_scene_round_trip_is_exact():
-    s = wire.synthetic_scene(run_id="r1", seq=7, seed=3)
+    s = synthetic_scene(run_id="r1", seq=7, seed=3)
     back = wire.decode_scene(wire.encode_scene(s))
     assert (back.run_id, back.seq, back.scenario, back.seed) == ("r1", 7, "synthetic", 3)
     for name in ("vehicles", "road", "road_mask", "vehicle_ids", "goal", "ego_world"):
@@ -49,7 +50,7 @@ def test_oversized_payload_is_rejected_before_parsing():
 
 
 def test_unknown_extra_fields_are_ignored():  # adding an optional field keeps the version
-    d = msgpack.unpackb(wire.encode_scene(wire.synthetic_scene()), raw=False)
+    d = msgpack.unpackb(wire.encode_scene(synthetic_scene()), raw=False)
     d["future_field"] = [1, 2]
     assert wire.decode_scene(msgpack.packb(d, use_bin_type=True)).num_vehicles == 50
 

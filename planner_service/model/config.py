@@ -130,10 +130,6 @@ def preset(name: str, variant: str = "multimodal", **train_overrides: Any) -> Pr
     return Preset(model, train, p.features)
 
 
-def to_dict(obj: Any) -> dict[str, Any]:
-    return dataclasses.asdict(obj)
-
-
 def from_dict(cls: type, d: dict[str, Any]) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
