@@ -16,7 +16,7 @@ services:
       dockerfile: docker/planner.Dockerfile
     image: p2dbm-planner
     depends_on: [router]
-    command: ["serve", "--planner", "autopilot", "--name", "autopilot", "--connect", "tcp/router:7447"]
+    command: ["serve", "--planner", "p2dbm_route", "--name", "p2dbm_route", "--connect", "tcp/router:7447"]
     stop_grace_period: 5s
 
   bridge:
@@ -25,7 +25,7 @@ services:
       dockerfile: docker/bridge.Dockerfile
     image: p2dbm-bridge
     depends_on: [router, planner]
-    command: ["run", "--scenario", "onramp_short", "--seed", "0", "--planner", "autopilot",
+    command: ["run", "--scenario", "onramp_short", "--seed", "0", "--planner", "p2dbm_route",
               "--connect", "tcp/router:7447", "--no-spawn", "--discover-s", "60",
               "--out", "/runs/onramp_short-s0", "--record", "/runs/onramp_short-s0/run.mcap"]
     volumes:

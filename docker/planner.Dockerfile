@@ -23,4 +23,4 @@ RUN pip install --no-cache-dir ".[planner]" \
 RUN useradd --create-home --uid 10001 p2dbm
 USER 10001
 ENTRYPOINT ["p2dbm"]
-CMD ["serve", "--planner", "autopilot", "--connect", "tcp/router:7447"]
+CMD ["serve", "--planner", "p2dbm_route", "--connect", "tcp/router:7447"]

@@ -57,7 +57,7 @@ def test_compose_services_images_and_commands():
         assert (DOCKER / svc["build"]["context"] / svc["build"]["dockerfile"]).is_file()
         assert "router" in svc["depends_on"]
     serve = _parse(planner["command"])
-    assert serve.planner == "autopilot" and serve.connect == ["tcp/router:7447"]
+    assert serve.planner == "p2dbm_route" and serve.connect == ["tcp/router:7447"]
     run = _parse(bridge["command"])
     assert run.planner == serve.name and run.connect == ["tcp/router:7447"] and run.no_spawn and not run.inproc
     assert run.namespace == serve.namespace
