@@ -121,8 +121,20 @@ class _Progress:
 
 
 def _save(out: Path, model: P2DBM, meta: dict, prog: _Progress, opt, sched) -> None:
+    """Checkpoint (atomic), then its model card, then one line of OUT.steps.csv (global step,
+    epoch, running train loss of the epoch, lr, wall s): a curve between epoch ends."""
     state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
-    checkpoint.save(out, model, {**meta, "progress": dataclasses.asdict(prog)}, train_state=state)
+    full = {**meta, "progress": dataclasses.asdict(prog)}
+    checkpoint.save(out, model, full, train_state=state)
+    write_model_card(out.with_suffix(".md"), full, out)
+    steps = out.with_suffix(".steps.csv")
+    if prog.loss_n:
+        new = not steps.is_file()
+        with open(steps, "a") as f:
+            if new:
+                f.write("global_step,epoch,train_loss_running,lr,wall_s\n")
+            f.write(f"{prog.global_step},{prog.epoch},{prog.loss_sum / prog.loss_n:.6g},{sched.get_last_lr()[0]:.6g},"
+                    f"{prog.wall_s:.1f}\n")
 
 
 def _write_curve(rows: list[dict], csv_path: Path, png_path: Path) -> None:
@@ -248,7 +260,6 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
                          wall_s=row["wall_s"], rows=prog.rows)
         meta.update(epochs_done=epoch, wall_s=row["wall_s"], final=row)
         _save(out, model, meta, prog, opt, sched)
-        write_model_card(out.with_suffix(".md"), meta, out)
         if progress:
             tqdm.write(f"epoch {epoch}: " + " ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
     return meta
@@ -256,24 +267,30 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
 
 def write_model_card(path: Path, meta: dict[str, Any], ckpt: Path | None = None) -> None:
     """A markdown card beside the checkpoint: how it was made, how to continue it, how well it does."""
-    f, d = meta["final"], meta["data"]
+    f, d, prog = meta.get("final"), meta["data"], meta.get("progress", {})
     manifest = Path(d["dir"]) / "manifest.json"
     collect = json.loads(manifest.read_text()).get("command", "?") if manifest.is_file() else "?"
+    at = (f"; now in epoch {prog['epoch']} of {meta['train']['epochs']} at step {prog['step']}, "
+          f"{prog['global_step']} steps in all" if prog.get("step") else "")
     lines = [
         f"# {meta['preset']} / {meta['variant']} forecasting checkpoint", "",
         f"- collect: `{collect}` (manifest sha256 `{d['manifest_sha256'][:16]}`)",
         f"- train: `{meta.get('command', '?')}`",
         f"- git commit: `{meta['git_commit']}`; {meta['params']:,} parameters",
-        f"- samples: {d['train_samples']} train, {d['val_samples']} val; epochs {meta['epochs_done']}; "
-        f"wall time {meta['wall_s'] / 60:.1f} min (training only, summed over sessions); seed {meta['train']['seed']}",
+        f"- samples: {d['train_samples']} train, {d['val_samples']} val; epochs done {meta.get('epochs_done', 0)}{at}; "
+        f"wall time {prog.get('wall_s', meta.get('wall_s', 0.0)) / 60:.1f} min (training only, summed over sessions); "
+        f"seed {meta['train']['seed']}",
         *([f"- weights initialised from `{meta['init']['checkpoint']}` (sha256 `{meta['init']['sha256'][:16]}`)"]
           if meta.get("init") else []),
         *([f"- continue this run (resumed {len(meta.get('resumed', []))} time(s) so far): "
-           f"`p2dbm train --resume {ckpt} --data {d['dir']} --epochs N`"] if ckpt else []),
+           f"`p2dbm train --resume {ckpt} --data {d['dir']}` (`--epochs N` to lengthen it)"] if ckpt else []),
         "",
-        "| val metric (first val batches, m) | value |", "|---|---|",
-        *(f"| {k} | {f[k]:.3f} |" for k in ("val_loss", "minADE", "minFDE", "ADE_ml", "FDE_ml", "mode_acc",
-                                             "ego_minADE", "ego_minFDE")),
-        "", "Full validation split vs constant velocity: `p2dbm forecast-eval --checkpoint THIS --data DIR`.",
     ]
+    if f:
+        lines += ["| val metric after the last whole epoch (first val batches, m) | value |", "|---|---|",
+                  *(f"| {k} | {f[k]:.3f} |" for k in ("val_loss", "minADE", "minFDE", "ADE_ml", "FDE_ml", "mode_acc",
+                                                       "ego_minADE", "ego_minFDE"))]
+    else:
+        lines += ["No epoch finished yet: no validation metrics (per-step training loss: the `.steps.csv` beside it)."]
+    lines += ["", "Full validation split vs constant velocity: `p2dbm forecast-eval --checkpoint THIS --data DIR`."]
     Path(path).write_text("\n".join(lines) + "\n")

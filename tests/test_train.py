@@ -156,6 +156,9 @@ def test_resumed_training_continues_the_same_curve(tmp_path):
     for k in wa:
         torch.testing.assert_close(wa[k], wb[k], rtol=1e-5, atol=1e-6)
     assert checkpoint.read_meta(parts)["resumed"][0]["at_step"] == 10
+    steps = lambda p: [ln.split(",")[:4] for ln in p.with_suffix(".steps.csv").read_text().splitlines()]  # noqa: E731
+    assert steps(whole) == steps(parts) and len(steps(whole)) == 1 + 4  # header + steps 5, 10, 15, 20
+    assert "continue this run" in parts.with_suffix(".md").read_text()
     # a control: without the optimiser state the curve would not be the same
     assert float(a[0]["train_loss"]) != pytest.approx(float(a[1]["train_loss"]), rel=1e-3)
 
