@@ -130,7 +130,7 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     try:
         model, meta = checkpoint.load(args.checkpoint)
-        store = Store(ensure_store(args.data, model.fc, args.store), args.split)
+        store = Store(ensure_store(args.data, model.fc, args.store, splits=(args.split,)), args.split)
     except (checkpoint.CheckpointError, DataError) as e:
         raise UserError(str(e)) from None
     k = model.cfg.modes if model.cfg.variant != "cvae" else args.samples

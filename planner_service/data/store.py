@@ -29,13 +29,13 @@ def default_store_dir(data_dir: Path, fc: FeatureConfig) -> Path:
 
 
 def build_store(data_dir: Path, out: Path, fc: FeatureConfig, max_samples: dict | None = None,
-                progress: bool = True) -> Path:
-    """Featurize every episode of data_dir into out/. Writes meta.json last, so an interrupted
-    build is rebuilt next time rather than read half-written."""
+                progress: bool = True, splits: tuple[str, ...] = SPLITS) -> Path:
+    """Featurize every episode of data_dir's `splits` into out/. Writes meta.json last, so an
+    interrupted build is rebuilt next time rather than read half-written."""
     out = Path(out)
     meta = {"format": FORMAT, "features": dataclasses.asdict(fc), "source": str(data_dir),
             "manifest_sha256": manifest_hash(data_dir), "counts": {}}
-    for split in SPLITS:
+    for split in splits:
         files = episode_files(data_dir, split)
         upper = sum(1 for f in files for _ in raw_payloads(f))
         cap = (max_samples or {}).get(split) or upper
@@ -65,15 +65,18 @@ def build_store(data_dir: Path, out: Path, fc: FeatureConfig, max_samples: dict 
     return out
 
 
-def ensure_store(data_dir: Path, fc: FeatureConfig, store_dir: Path | None = None, progress: bool = True) -> Path:
-    """The store for data_dir (built if missing or stale)."""
+def ensure_store(data_dir: Path, fc: FeatureConfig, store_dir: Path | None = None, progress: bool = True,
+                 splits: tuple[str, ...] = SPLITS) -> Path:
+    """The store for data_dir with at least `splits` (built if missing or stale; a store of
+    the val split only, as forecast-eval builds, is rebuilt with both for training)."""
     store_dir = Path(store_dir) if store_dir else default_store_dir(data_dir, fc)
     meta = store_dir / "meta.json"
     if meta.is_file():
         m = json.loads(meta.read_text())
-        if m.get("features") == dataclasses.asdict(fc) and m.get("manifest_sha256") == manifest_hash(data_dir):
+        if (m.get("features") == dataclasses.asdict(fc) and m.get("manifest_sha256") == manifest_hash(data_dir)
+                and set(splits) <= set(m.get("counts", {}))):
             return store_dir
-    return build_store(data_dir, store_dir, fc, progress=progress)
+    return build_store(data_dir, store_dir, fc, progress=progress, splits=splits)
 
 
 class Store:
