@@ -1,8 +1,12 @@
-"""A planners x scenarios x seeds grid in parallel processes (one SUMO each), resumable.
+"""A planners x scenarios x seeds grid, one SUMO per worker process, resumable.
+
+Backends: a pool of spawned processes (default) or Ray (one task per episode). Planners run
+inside the workers (`Job.zenoh` None) or are served over Zenoh (`served_planners` makes sure
+every name is alive, starting `p2dbm serve` for registered planners that are not).
 
 Layout of OUT/: episodes/<planner>/<scenario>/s<seed>/episode.json (written as each episode
-ends; a sweep started again skips the finished ones), results.csv (one row per episode) and
-summary.md (outcome rates per planner, overall and per scenario).
+ends; a sweep started again skips the finished ones), results.csv (one row per episode),
+summary.md and summary.png (bridge.summary).
 """
 from __future__ import annotations
 
