@@ -423,6 +423,9 @@ BENCHMARK = {"samples": 4, "replan_every": 5}
 # p2dbm_route's lane-keeping profiles where the route changes lanes (chosen on seeds >= 100:
 # results/selection/route_keep 30/30, cross_to_exit seeds 100-109 8/10 against 7/10 without)
 ROUTE_KEEP_LANE_MPS2 = (-7.0, -3.0, 0.0, 2.0)
+# p2dbm_route passes pedestrians with 1 m to spare: at 0 m it planned to pass a crossing
+# pedestrian 0.4 m away and hit them (driveway_exit seed 105; with 1 m: success)
+ROUTE_PED_MARGIN_M = 1.0
 
 
 @register("p2dbm")
@@ -443,4 +446,5 @@ def _p2dbm_route(**kw: Any) -> Planner:
     """Ours, beyond the paper: route-following proposals rolled out against the learned,
     reactive others (the learned ego modes are the wrong candidate set on this suite)."""
     return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
-                                               "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2, **kw})
+                                               "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2,
+                                               "ped_margin_m": ROUTE_PED_MARGIN_M, **kw})
