@@ -6,6 +6,7 @@ configs, data provenance, git commit, metrics, training progress), so loading wi
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import subprocess
@@ -57,13 +58,14 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _blob(path: Path, map_location: str = "cpu") -> dict:
+def _blob(path: Path, map_location: str = "cpu", data: bytes | None = None) -> dict:
+    """The safe-loaded checkpoint dict; `data`: the file's bytes, already read."""
     path = Path(path)
-    if not path.is_file():
+    if data is None and not path.is_file():
         raise CheckpointError(f"checkpoint {path} not found: train one with `p2dbm train --out {path}` "
                               "or pass checkpoint=PATH")
     try:
-        blob = torch.load(path, map_location=map_location, weights_only=True)
+        blob = torch.load(path if data is None else io.BytesIO(data), map_location=map_location, weights_only=True)
         blob["meta"] = json.loads(blob["meta_json"])
         return blob
     except Exception as e:  # torch/pickle/json/key errors all mean the same to a user
@@ -84,9 +86,10 @@ def load_train_state(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return {"state_dict": blob["state_dict"], "meta": blob["meta"]}, blob["train_state"]
 
 
-def load(path: Path, map_location: str = "cpu") -> tuple[P2DBM, dict[str, Any]]:
-    """-> (model in eval mode, meta). CheckpointError if missing or corrupt."""
-    blob = _blob(path, map_location)
+def load(path: Path, map_location: str = "cpu", data: bytes | None = None) -> tuple[P2DBM, dict[str, Any]]:
+    """-> (model in eval mode, meta). CheckpointError if missing or corrupt. `data`: the
+    file's bytes when the caller has read them already (to hash them: one read)."""
+    blob = _blob(path, map_location, data)
     meta = blob["meta"]
     try:
         model = P2DBM(from_dict(ModelConfig, meta["model"]), from_dict(FeatureConfig, meta["features"]))

@@ -62,8 +62,24 @@ def parse_kwargs(pairs: list[str] | None) -> dict[str, Any]:
     return out
 
 
+def set_torch_threads(threads: int) -> None:
+    """torch's CPU threads for this whole process (a `serve` process, an `eval` worker, an
+    in-process run); 0 leaves torch's default. torch is imported only when threads > 0."""
+    if threads < 0:
+        raise ValueError(f"threads must be >= 0, got {threads}")
+    if threads:
+        import torch
+
+        if torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
+
+
 def make(name: str, **kwargs: Any) -> Planner:
-    """Build planner `name`; ValueError with the valid names if unknown."""
+    """Build planner `name`; ValueError with the valid names if unknown.
+
+    `threads=N` is a setting of the process, not of a planner: it goes to set_torch_threads
+    and not to the planner (the service builds one planner per run; they share one model)."""
+    set_torch_threads(int(kwargs.pop("threads", 0)))
     _load_providers()
     if name not in _FACTORIES:
         raise ValueError(f"unknown planner {name!r}; valid: {', '.join(sorted(_FACTORIES) + sorted(BRIDGE_SIDE))}")

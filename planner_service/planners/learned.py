@@ -1,4 +1,5 @@
-"""Learned imitation planners (reference 5: multimodal and unimodal IL baselines).
+"""Learned imitation planners (reference 5: multimodal and unimodal IL baselines), and the
+one loaded model per process that every learned planner shares.
 
 One forward pass of the forecasting model; the ego mode with the highest logit; its first
 waypoint (0.5 s ahead, in the ego frame) is the Target, speed = current + its first Δspeed.
@@ -6,7 +7,10 @@ torch is imported only when a planner is built.
 """
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,18 +24,50 @@ CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 DEFAULT_CHECKPOINTS = {"il": "cpu_multimodal.pt", "il_unimodal": "cpu_unimodal.pt"}
 
 
-class ImitationPlanner(Planner):
-    def __init__(self, name: str, checkpoint: str | Path | None = None, threads: int | None = None):
-        import torch
+@dataclass(frozen=True)
+class LoadedModel:
+    """A checkpoint loaded once per process. The model (eval mode, no gradients) is shared
+    read-only by every planner built from the same file, across runs and worker threads;
+    what is per run (random generator, held plan) stays in the planner."""
 
-        from planner_service.model import checkpoint as ckpt
+    model: Any  # planner_service.model.network.P2DBM
+    meta: dict[str, Any]
+    sha256: str  # of the file's bytes, as read
+    path: Path
+
+
+_LOADED: dict[tuple[str, int, int], LoadedModel] = {}
+_LOADED_LOCK = threading.Lock()
+
+
+def load_model(path: str | Path) -> LoadedModel:
+    """The checkpoint at `path`, read, hashed and built once per process (a file rewritten in
+    place, with a new mtime or size, is loaded again). CheckpointError (a ValueError) if it is
+    missing or corrupt."""
+    from planner_service.model import checkpoint as ckpt
+
+    path = Path(path)
+    if not path.is_file():
+        ckpt.load(path)  # raises the CheckpointError that says what to do
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    with _LOADED_LOCK:
+        if key not in _LOADED:
+            data = path.read_bytes()
+            model, meta = ckpt.load(path, data=data)
+            model.requires_grad_(False)
+            _LOADED[key] = LoadedModel(model, meta, hashlib.sha256(data).hexdigest(), path)
+        return _LOADED[key]
+
+
+class ImitationPlanner(Planner):
+    def __init__(self, name: str, checkpoint: str | Path | None = None):
+        import torch
 
         self.name = name
         self.path = Path(checkpoint) if checkpoint else CHECKPOINT_DIR / DEFAULT_CHECKPOINTS[name]
-        if threads:
-            torch.set_num_threads(threads)
-        self.model, self.meta = ckpt.load(self.path)  # CheckpointError (a ValueError) if missing/corrupt
-        self.sha256 = ckpt.file_sha256(self.path)
+        loaded = load_model(self.path)
+        self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
         self._torch = torch
 
     def info(self) -> dict[str, Any]:
