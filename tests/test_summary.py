@@ -95,3 +95,20 @@ def test_episode_stats_closest_gap_and_ttc():
     h.on_scene(s)
     assert h.summary() == {"min_gap_m": 8.0, "min_ttc_s": 1.6}
     assert EpisodeStats().summary() == {"min_gap_m": None, "min_ttc_s": None}
+
+
+def test_eval_finished_only_writes_results_of_the_finished_episodes(tmp_path):
+    import json
+
+    ep = tmp_path / "episodes" / "autopilot" / "onramp_yield" / "s0" / "episode.json"
+    ep.parent.mkdir(parents=True)
+    ep.write_text(json.dumps({"planner": "autopilot", "scenario": "onramp_yield", "seed": 0, "outcome": "crash",
+                              "detail": "", "sim_time_s": 3.0, "distance_m": 9.0, "mean_speed_mps": 3.0,
+                              "stats": {"min_gap_m": 0.0, "min_ttc_s": 0.2}, "wall": {}}))
+    p = subprocess.run([sys.executable, "-m", "bridge.cli", "eval", "--planners", "autopilot", "--scenarios",
+                        "onramp_yield", "--seeds", "0,1", "--inproc", "--finished-only", "--out", str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "1 of 2 episodes finished" in p.stdout
+    rows, _ = load_rows([tmp_path])
+    assert [(r["seed"], r["outcome"], r["min_ttc_s"]) for r in rows] == [(0, "crash", 0.2)]

@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
                    help="planner option, repeatable (e.g. replan_every=5 samples=4 threads=1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--finished-only", action="store_true",
+                   help="run nothing: write results.csv and the summary from the grid's episodes finished so far")
     transport.add_arguments(p)
 
 
@@ -88,6 +90,15 @@ def main(args: argparse.Namespace) -> int:
         zenoh = ZenohLink(args.namespace, tuple(args.connect))
     jobs = _jobs(args, names, zenoh)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.finished_only:
+        import json  # noqa: PLC0415
+
+        results = [json.loads(j.path.read_text()) for j in jobs if j.path.exists()]
+        if not results:
+            raise UserError(f"no finished episode of this grid under {args.out}")
+        csv_path, md_path = write_results(results, args.out)
+        print(f"{len(results)} of {len(jobs)} episodes finished -> {csv_path}, {md_path}")
+        return 0
     served = [n for n in names if n != SUMO_PLANNER] if zenoh is not None else []
     with contextlib.ExitStack() as stack:
         if served:
