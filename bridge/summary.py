@@ -26,7 +26,7 @@ PAPER_TABLE_I = {  # planner -> (row name in the paper, success, its se, static,
     "data_policy": ("Data Policy", 68.0, None, 12.5, None, 19.5, None),
     "autopilot": ("Autopilot", 85.5, None, 1.5, None, 13.0, None),
 }
-ORDER = ("p2dbm", "open_loop", "il", "il_unimodal", "cvae", "pdm", "autopilot", "data_policy", "sumo")
+ORDER = ("p2dbm", "p2dbm_route", "open_loop", "il", "il_unimodal", "cvae", "pdm", "autopilot", "data_policy", "sumo")
 
 
 def _num(v: str) -> float | None:
