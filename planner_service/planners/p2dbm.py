@@ -52,7 +52,6 @@ class P2DBMConfig:
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
-    threads: int = 0  # torch threads (0 = leave torch's default)
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
@@ -317,7 +316,7 @@ class P2DBMPlanner(Planner):
     def __init__(self, checkpoint: str | Path | None = None, name: str = "p2dbm", **overrides: Any):
         import torch
 
-        from planner_service.model import checkpoint as ckpt
+        from planner_service.planners.learned import load_model
         from planner_service.world_model import RewardConfig
 
         self.name = name
@@ -327,12 +326,10 @@ class P2DBMPlanner(Planner):
         self.cfg = P2DBMConfig(**overrides)
         self.reward = replace(self.cfg.reward or RewardConfig(), **reward_kw)
         self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
-        self.model, self.meta = ckpt.load(self.path)
+        loaded = load_model(self.path)  # read, hashed and built once per process, shared read-only
+        self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
         if self.model.cfg.variant != "multimodal":
             raise ValueError(f"{self.path}: the p2dbm planner needs a multimodal checkpoint, got {self.model.cfg.variant}")
-        self.sha256 = ckpt.file_sha256(self.path)
-        if self.cfg.threads:
-            torch.set_num_threads(self.cfg.threads)
         self._torch = torch
         self._gen = torch.Generator().manual_seed(0)
         self._held: _Held | None = None
