@@ -34,13 +34,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from planner_service import wire
-
-EXIT_PLANNER_UNAVAILABLE = 3
-"""Exit code of `p2dbm run` when the episode ended because no planner answered."""
-
-
-class PlannerUnavailable(RuntimeError):
-    """No alive instance of the planner answered (none found, all died, or all hung)."""
+from planner_service.planners.base import PlannerUnavailable, file_sha256
 
 
 class PlannerError(RuntimeError):
@@ -488,14 +482,6 @@ def _check_running(planner: RemotePlanner, cfg: ClientConfig) -> None:
                 f"or run without them")
 
 
-def file_sha256(path: str) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @contextlib.contextmanager

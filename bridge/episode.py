@@ -29,6 +29,7 @@ from bridge.roadmap import RoadMap, RoutePath, route_polyline
 from bridge.rules import OutcomeTracker, RuleConfig, ego_hits, goal_distance
 from bridge.scene_builder import IdTable, RawState, build_scene
 from bridge.sumo_world import SumoError, SumoWorld
+from planner_service.planners.base import PlannerUnavailable
 from planner_service.wire import OBS_RADIUS_M, Scene, Target, cols
 
 SUMO_PLANNER = "sumo"
@@ -37,10 +38,6 @@ EXIT_PLANNER_UNAVAILABLE = 3
 BOX = ("x_m", "y_m", "yaw_rad", "length_m", "width_m")
 VEHICLE_BOX = cols("vehicles", *BOX)
 PEDESTRIAN_BOX = cols("pedestrians", *BOX)
-
-
-class PlannerUnavailable(RuntimeError):
-    """The planner stopped answering (dead or hung) and no other instance could take over."""
 
 
 class EpisodeHook(Protocol):
@@ -224,9 +221,7 @@ class _Episode:
         while True:
             try:
                 target = self.plan(raw)
-            except Exception as e:  # noqa: BLE001
-                if not _is_unavailable(e):
-                    raise
+            except PlannerUnavailable as e:
                 return self.result("planner_unavailable", str(e))
             self.act(target)
             if self.driver.left_world(self.world):
@@ -323,12 +318,6 @@ def _call(hooks: Sequence[Any], name: str, *args: Any) -> None:
 
 def _percentile(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else 0.0
-
-
-def _is_unavailable(e: BaseException) -> bool:
-    """PlannerUnavailable from here or from the Zenoh client (bridge.client), by class name so
-    this module does not import the client."""
-    return any(k.__name__ == "PlannerUnavailable" for k in type(e).__mro__)
 
 
 def _light_rows(world: SumoWorld, roadmap: RoadMap) -> np.ndarray:

@@ -15,7 +15,6 @@ Zenoh side (`start`/`stop`): the plan queryable's callback only enqueues (zenoh_
 from __future__ import annotations
 
 import collections
-import hashlib
 import json
 import os
 import queue
@@ -28,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from planner_service import planners, wire
+from planner_service.planners.base import file_sha256
 
 
 @dataclass
@@ -37,14 +37,6 @@ class _Run:
     last_seq: int = -1
     last_payload: bytes = b""   # compared only when a seq repeats (a retry or a restart at 0)
     last_reply: tuple[bool, bytes] | None = None
-
-
-def file_sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 class PlannerService:

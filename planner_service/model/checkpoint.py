@@ -5,7 +5,6 @@ configs, data provenance, git commit, metrics, training progress), so loading wi
 `torch.load(weights_only=True)` unpickles no arbitrary objects."""
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -17,6 +16,7 @@ import torch
 
 from planner_service.model.config import FeatureConfig, ModelConfig, from_dict
 from planner_service.model.network import P2DBM
+from planner_service.planners.base import file_sha256  # noqa: F401  (the one definition; importable from here)
 
 
 class CheckpointError(ValueError):
@@ -52,10 +52,6 @@ def _asdict(cfg: Any) -> dict:
     import dataclasses
 
     return dataclasses.asdict(cfg)
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _blob(path: Path, map_location: str = "cpu", data: bytes | None = None) -> dict:
