@@ -26,7 +26,8 @@ from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 class Echo(Planner):
-    """Deterministic: x = 1 + seq/100, speed = the ego's speed + 1; optional delay and hang."""
+    """Deterministic: x = 1 + seq/100, speed = the ego's speed + 1; optional delay and hang.
+    ECHO_LOG=FILE appends each planned seq to FILE (a test waits for ticks, not for a clock)."""
 
     name = "echo"
 
@@ -34,6 +35,7 @@ class Echo(Planner):
         self.delay_s = float(os.environ.get("ECHO_DELAY_S", delay_s))
         self.hang_after = int(os.environ.get("ECHO_HANG_AFTER", hang_after))
         self.crash_at = int(os.environ.get("ECHO_CRASH_AT", crash_at))
+        self.log = os.environ.get("ECHO_LOG")
         self.calls = 0
 
     def plan(self, scene: wire.Scene) -> wire.Target:
@@ -44,6 +46,9 @@ class Echo(Planner):
             time.sleep(3600)
         if self.delay_s:
             time.sleep(self.delay_s)
+        if self.log:
+            with open(self.log, "a") as f:
+                f.write(f"{scene.seq}\n")
         return echo_target(scene)
 
 
@@ -182,6 +187,15 @@ def serve(port: int, namespace: str, planner: str = "echo", name: str | None = N
         proc.wait(5)
         if proc.stdout:
             proc.stdout.close()
+
+
+def wait_until(cond, timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+    """Poll `cond()` until it is true; fail with `what` after a generous `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(poll_s)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> float:

@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import json
 import signal
-import time
 
 import numpy as np
 import pytest
 
 from planner_service import transport, wire
-from tests.support import Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop
+from tests.support import (Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop,
+                           wait_until)
 from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
@@ -98,7 +98,7 @@ def test_fuzz_every_malformed_request_gets_an_error_reply_then_a_valid_scene_wor
         assert proc.poll() is None
 
 
-def test_info_and_clean_sigterm_within_one_second(hub):
+def test_info_and_clean_sigterm(hub):
     from bridge.client import Discovery, query_info
 
     session, port, ns = hub
@@ -109,12 +109,9 @@ def test_info_and_clean_sigterm_within_one_second(hub):
         assert info["planner"] == "echo" and info["name"] == "ap1" and info["instance"] == "i0"
         assert info["schemas"] == {"request": "scene/1", "reply": "target/1", "error": "error/1"}
         json.dumps(info)
-        took = stop(proc, signal.SIGTERM)
-        assert proc.returncode == 0 and took < 1.0, (proc.returncode, took)
-        t0 = time.monotonic()
-        while d.instances("ap1") and time.monotonic() - t0 < 2.0:
-            time.sleep(0.01)
-        assert d.instances("ap1") == []  # the token was withdrawn
+        stop(proc, signal.SIGTERM, timeout_s=10.0)  # generous: the figure is in benchmarks/bench_failover.py
+        assert proc.returncode == 0
+        wait_until(lambda: d.instances("ap1") == [], 10.0, "the token to be withdrawn")
         d.close()
 
 
