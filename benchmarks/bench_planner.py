@@ -1,6 +1,9 @@
 """Planner benchmark: the compute of one answer per planner, on real scenes, in one process.
 
     p2dbm bench planner [--n 20]        (or: python benchmarks/bench_planner.py)
+    p2dbm bench planner --preset cpu|paper [--vehicles 30] [--threads 2] [--n 20]
+
+With --preset: the p2dbm replan (K8 N8 T8) alone, see `bench_replan.py` beside this file.
 
 Scenes: every 20th tick of an autopilot episode of `onramp_yield` seed 0 (real SUMO traffic).
 Prints p50/p99 (ms) of planner.plan(scene) for a fresh replan each call:
@@ -58,7 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=20, help="timed answers per planner")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--preset", choices=("cpu", "paper"), default=None,
+                    help="benchmark the p2dbm replan alone with this model preset (see bench_replan.py)")
+    ap.add_argument("--vehicles", type=int, default=30, help="with --preset: vehicles per scene")
+    ap.add_argument("--naive-n", type=int, default=2, help="with --preset: timed replans of the naive formulation")
+    ap.add_argument("--profile", action="store_true", help="with --preset: print where the time of one replan goes")
     args = ap.parse_args(argv)
+    if args.preset:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        import bench_replan
+
+        return bench_replan.run(args)
     import torch
 
     from planner_service import planners

@@ -14,6 +14,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--n", type=int_at_least(1), default=None, help="timed calls per measurement (default: the benchmark's own)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default=None,
+                        help="planner: time the p2dbm replan alone with this model preset")
+    parser.add_argument("--vehicles", type=int_at_least(1), default=None, help="planner --preset: vehicles per scene (default 30)")
+    parser.add_argument("--threads", type=int_at_least(1), default=None, help="planner: torch threads (default 1)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -25,4 +29,7 @@ def main(args: argparse.Namespace) -> int:
     spec = importlib.util.spec_from_file_location(f"benchmarks_{args.bench}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module.main([*(["--n", str(args.n)] if args.n else []), *(["--json"] if args.json else [])])
+    extra = [f"--{k}={getattr(args, k)}" for k in ("preset", "vehicles", "threads") if getattr(args, k) is not None]
+    if extra and args.bench != "planner":
+        raise UserError(f"{' '.join(extra)}: only for `p2dbm bench planner`")
+    return module.main([*(["--n", str(args.n)] if args.n else []), *(["--json"] if args.json else []), *extra])

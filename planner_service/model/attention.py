@@ -36,10 +36,13 @@ from torch.nn import functional as F
 @dataclass
 class Slots:
     """What every query attends to, shared by all layers of one forward pass.
-    rows [BA * H * M]: the bank row (head-major) of every slot; hp [BA, M, h] pair hiddens;
-    enc_bias / dec_bias [BA, 1, M]: 0 where attended, -inf where masked."""
+    rows [BA * H * M]: the bank row (head-major) of every slot, bank = [B*A vehicle rows |
+    Bc*Tc context rows]; cols [B, A, M]: the slot's column in [A vehicles | Tc context tokens];
+    hp [BA, M, h] pair hiddens; enc_bias / dec_bias [BA, 1, M]: 0 where attended, -inf where
+    masked."""
 
     rows: torch.Tensor
+    cols: torch.Tensor
     hp: torch.Tensor
     enc_bias: torch.Tensor
     dec_bias: torch.Tensor
@@ -97,14 +100,19 @@ class RelPoseCrossAttention(nn.Module):
         b_out = self.wo.bias + self.wo.weight @ (self.wv.weight @ w2.bias)
         return w_in, b_in, w_out, b_out
 
-    def forward(self, x: torch.Tensor, bank: torch.Tensor, slots: Slots, bias: torch.Tensor) -> torch.Tensor:
-        """x [B, A, K, D] queries; bank [N, 2D] `project`ed rows; slots of the B*A queries;
-        bias [BA, 1, M] (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
+    def forward(self, x: torch.Tensor, veh_kv: torch.Tensor, ctx_kv: torch.Tensor, slots: Slots,
+                bias: torch.Tensor) -> torch.Tensor:
+        """x [B, A, K, D] queries; veh_kv [B, A, 2D] and ctx_kv [Bc, Tc, 2D] `project`ed
+        tokens (Bc = 1: one context for all B); slots of the B*A agents; bias [BA, 1, M]
+        (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
         B, A, K, D = x.shape
         BA, H, dh, M = B * A, self.heads, self.dh, slots.slots
         w_in, b_in, w_out, b_out = self.folded()
         qq = F.linear(self.ln_q(x), w_in, b_in).view(BA, K, H, -1).transpose(1, 2).contiguous()  # [BA, H, K, Dh+h]
         q, qf = qq[..., :dh], qq[..., dh:]
+        if K == 1:  # one query per agent: scores against every token, no per-pair gather of keys
+            return x + self.drop(F.linear(self._dense(q, qf, veh_kv, ctx_kv, slots, bias), w_out, b_out)).view(B, A, 1, D)
+        bank = torch.cat([veh_kv.reshape(BA, -1), ctx_kv.reshape(-1, ctx_kv.shape[-1])])  # [N, 2D]
         g = bank.view(-1, 2 * dh).index_select(0, slots.rows).view(BA, H, M, 2 * dh)  # [BA, H, M, 2 Dh]
         s = torch.matmul(q, g[..., :dh].transpose(-1, -2)).view(BA, H * K, M)  # [BA, H*K, M]
         s = s.baddbmm_(qf.reshape(BA, H * K, -1), slots.hp.transpose(-1, -2)).add_(bias)
@@ -113,6 +121,28 @@ class RelPoseCrossAttention(nn.Module):
         ah = torch.bmm(a, slots.hp).view(BA, H, K, -1)  # [BA, H, K, h]: one h-wide sum per pair and head
         o = torch.cat([o, ah], -1).transpose(1, 2).reshape(B, A, K, -1)  # [B, A, K, H*(Dh+h)]
         return x + self.drop(F.linear(o, w_out, b_out))
+
+    def _dense(self, q: torch.Tensor, qf: torch.Tensor, veh_kv: torch.Tensor, ctx_kv: torch.Tensor,
+               slots: Slots, bias: torch.Tensor) -> torch.Tensor:
+        """K = 1: q [BA, H, 1, Dh], qf [BA, H, 1, h]. Scores of every agent against all
+        A + Tc tokens of its row (small for one query per agent), then the slots' columns are
+        picked out; the weights go back to token columns for one dense matmul with the values.
+        -> [BA, H * (Dh + h)] (the input of the merged output projection)."""
+        B, A, M = slots.cols.shape
+        H, dh = self.heads, self.dh
+        Bc, Tc = ctx_kv.shape[:2]
+        kv = torch.cat([veh_kv.view(B, A, H, 2 * dh), ctx_kv.view(Bc, Tc, H, 2 * dh).expand(B, -1, -1, -1)], 1)
+        kv = kv.transpose(1, 2)  # [B, H, A + Tc, 2 Dh]
+        qb = q.view(B, A, H, dh).transpose(1, 2)  # [B, H, A, Dh]
+        dense = torch.matmul(qb, kv[..., :dh].transpose(-1, -2))  # [B, H, A, A + Tc]
+        cols = slots.cols[:, None].expand(B, H, A, M)
+        s = dense.gather(3, cols).transpose(1, 2).reshape(B * A, H, M)  # [BA, H, M]
+        s = s.baddbmm_(qf.view(B * A, H, -1), slots.hp.transpose(-1, -2)).add_(bias)
+        a = self.drop(s.softmax(-1))  # [BA, H, M]
+        w = torch.zeros_like(dense).scatter_(3, cols, a.view(B, A, H, M).transpose(1, 2))  # [B, H, A, A + Tc]
+        o = torch.matmul(w, kv[..., dh:]).transpose(1, 2).reshape(B * A, H, dh)  # [BA, H, Dh]
+        ah = torch.bmm(a, slots.hp)  # [BA, H, h]
+        return torch.cat([o, ah], -1).view(B, A, -1)
 
 
 class CrossBlock(nn.Module):

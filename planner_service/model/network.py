@@ -81,7 +81,7 @@ class P2DBM(nn.Module):
         self.dec_self = nn.ModuleList(
             nn.TransformerEncoderLayer(D, cfg.heads, D * cfg.ff_mult, cfg.dropout, activation="gelu",
                                        batch_first=True, norm_first=True) for _ in range(cfg.dec_layers))
-        self.traj_head = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, cfg.horizon * 8))
+        self.traj_head = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, features.horizon * 8))
         self.logit_head = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, 1))
         self.apply(self._init)
         if cfg.variant == "cvae":
@@ -90,7 +90,7 @@ class P2DBM(nn.Module):
             self.post_blocks = nn.ModuleList(CrossBlock(D, cfg.heads, cfg.ff_mult, cfg.dropout)
                                              for _ in range(cfg.posterior_layers))
             self.post_out = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, 2 * L))
-            self.register_buffer("time_enc", time_encoding(cfg.horizon, D), persistent=False)
+            self.register_buffer("time_enc", time_encoding(features.horizon, D), persistent=False)
             for m in (self.z_proj, self.post_embed, self.post_blocks, self.post_out):
                 m.apply(self._init)
         else:  # reference 2.4: two anchor sets, N(0, 1), not re-initialised
@@ -122,9 +122,11 @@ class P2DBM(nn.Module):
     # ---- per-agent memory slots: which tokens, their pair hiddens, masks ----
     def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context) -> Slots:
         """Slots of every agent: all A vehicles, its `road_neighbours` nearest road points,
-        then every light, stop, pedestrian and route token (M = A + k + the rest).
-        Bank rows: vehicle j of batch row b is b*A + j; context token c of scene bc is
-        B*A + bc*Tc + c (bc = 0 when one context serves all B rollouts)."""
+        then every light, stop, pedestrian and route token, less the slots that no layer
+        attends to (invalid or beyond the radius: their weight would be exactly 0), so M is the
+        largest number of attended slots of any agent. Bank rows: vehicle j of batch row b is
+        b*A + j; context token c of scene bc is B*A + bc*Tc + c (bc = 0 when one context
+        serves all B rollouts)."""
         B, A = veh.shape[:2]
         dev = veh.device
         Bc, Tc = ctx.poses.shape[:2]
@@ -136,19 +138,20 @@ class P2DBM(nn.Module):
         road_idx = d_road.topk(k, dim=-1, largest=False).indices  # [B, A, k]
         n_rest = Tc - R
         bi = torch.arange(B, device=dev)[:, None, None]
+        # columns in [A vehicles | Tc context tokens]
+        cols = torch.cat([torch.arange(A, device=dev).expand(B, A, A), A + road_idx,
+                          (A + R + torch.arange(n_rest, device=dev)).expand(B, A, n_rest)], 2)  # [B, A, M]
         pose = torch.cat([veh[:, None, :, :3].expand(B, A, A, 3), cpose[bi, road_idx],
                           cpose[:, None, R:].expand(B, A, n_rest, 3)], 2)  # [B, A, M, 3]
         valid = torch.cat([vmask[:, None].expand(B, A, A), cvalid[bi, road_idx],
                            cvalid[:, None, R:].expand(B, A, n_rest)], 2)  # [B, A, M]
-        kind = torch.cat([torch.zeros(A, dtype=torch.long, device=dev), torch.full((k,), KINDS.index("road"), dtype=torch.long, device=dev), ctx.kind[R:]])  # [M]
+        kind = torch.cat([torch.zeros(A, dtype=torch.long, device=dev),
+                          torch.full((k,), KINDS.index("road"), dtype=torch.long, device=dev), ctx.kind[R:]])  # [M]
         # j's pose in i's frame (x, y in units of scale_m)
         xi, yi, ti = (veh[..., c, None] for c in range(3))
         dx, dy = pose[..., 0] - xi, pose[..., 1] - yi
         c, s = torch.cos(ti), torch.sin(ti)
         x_ij, y_ij, th = c * dx + s * dy, -s * dx + c * dy, pose[..., 2] - ti
-        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, A, M, 4]
-        w1 = self.rel_w1.weight  # [h, 4 + kinds]: the one-hot type column is a bias per slot
-        hp = F.relu(F.linear(rel, w1[:, :4], self.rel_w1.bias) + w1[:, 4:].T[kind])  # [B, A, M, h]
         near = x_ij.square() + y_ij.square() <= (self.fc.radius_m / self.fc.scale_m) ** 2
         base = valid & near
         is_route = (kind == KINDS.index("route"))[None, None]
@@ -158,27 +161,29 @@ class P2DBM(nn.Module):
         # a query with nothing to attend to (padding) attends to everything: no NaN
         enc_mask = enc_mask | ~enc_mask.any(-1, keepdim=True)
         dec_mask = dec_mask | ~dec_mask.any(-1, keepdim=True)
+        kind = kind.expand(B, A, -1)
+        keep = enc_mask | dec_mask
+        M = int(keep.sum(-1).max())
+        if M < keep.shape[-1]:  # attended slots first (stable: same order), the rest dropped
+            sel = torch.argsort((~keep).to(torch.uint8), dim=-1, stable=True)[..., :M]
+            cols, kind, enc_mask, dec_mask, x_ij, y_ij, th = (
+                t.gather(2, sel) for t in (cols, kind, enc_mask, dec_mask, x_ij, y_ij, th))
+        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, A, M, 4]
+        w1 = self.rel_w1.weight  # [h, 4 + kinds]: the one-hot type column is a bias per slot
+        hp = F.relu(F.linear(rel, w1[:, :4], self.rel_w1.bias) + w1[:, 4:].T[kind])  # [B, A, M, h]
         # bank rows, then head-major rows of the [N * H, 2 Dh] view of the bank
         ctx_row = B * A + (torch.arange(B, device=dev) * Tc if Bc > 1 else torch.zeros(B, dtype=torch.long, device=dev))
-        rows = torch.cat([(torch.arange(B, device=dev) * A)[:, None, None] + torch.arange(A, device=dev).expand(B, A, A),
-                          ctx_row[:, None, None] + road_idx,
-                          (ctx_row[:, None, None] + R + torch.arange(n_rest, device=dev)).expand(B, A, n_rest)], 2)
+        rows = torch.where(cols < A, (torch.arange(B, device=dev) * A)[:, None, None] + cols, ctx_row[:, None, None] + cols - A)
         H = self.cfg.heads
         rows = (rows[:, :, None, :] * H + torch.arange(H, device=dev)[:, None]).reshape(-1)  # [B*A*H*M]
-        M = rows.numel() // (B * A * H)
         bias = lambda m: torch.zeros(B * A, 1, M, device=dev).masked_fill_(~m.view(B * A, 1, M), float("-inf"))  # noqa: E731
-        return Slots(rows, hp.reshape(B * A, M, -1), bias(enc_mask), bias(dec_mask))
-
-    @staticmethod
-    def _bank(veh_kv: torch.Tensor, ctx_kv: torch.Tensor) -> torch.Tensor:
-        """[B, A, 2D] vehicle rows + [Bc, Tc, 2D] context rows -> the bank [B*A + Bc*Tc, 2D]."""
-        return torch.cat([veh_kv.reshape(-1, veh_kv.shape[-1]), ctx_kv.reshape(-1, ctx_kv.shape[-1])])
+        return Slots(rows, cols, hp.reshape(B * A, M, -1), bias(enc_mask), bias(dec_mask))
 
     def _encode(self, veh: torch.Tensor, slots: Slots, ctx: Context) -> torch.Tensor:
         """-> the agents' encodings [B, A, D]."""
         x = self._agents(veh)[:, :, None]  # [B, A, 1, D]
         for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
-            x = ff(attn(x, self._bank(attn.project(x[:, :, 0]), ctx.enc_kv[l]), slots, slots.enc_bias))
+            x = ff(attn(x, attn.project(x[:, :, 0]), ctx.enc_kv[l], slots, slots.enc_bias))
         return x[:, :, 0]
 
     def _agents(self, veh: torch.Tensor) -> torch.Tensor:
@@ -223,9 +228,9 @@ class P2DBM(nn.Module):
             q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
         K = q.shape[2]
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
-            q = attn(q, self._bank(attn.project(enc), ctx.dec_kv[l]), slots, slots.dec_bias)
+            q = attn(q, attn.project(enc), ctx.dec_kv[l], slots, slots.dec_bias)
             q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)  # modes of one vehicle only
-        mean, std = self._trajectories(self.traj_head(q).view(B, A, K, cfg.horizon, 8))
+        mean, std = self._trajectories(self.traj_head(q).view(B, A, K, self.fc.horizon, 8))
         logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
 
@@ -252,7 +257,7 @@ class P2DBM(nn.Module):
         q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
         K, last = q.shape[2], len(self.dec_attn) - 1
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
-            q = attn(q, self._bank(attn.project(enc), ctx.dec_kv[l]), slots, slots.dec_bias)
+            q = attn(q, attn.project(enc), ctx.dec_kv[l], slots, slots.dec_bias)
             if l < last:
                 q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)
         x = _self_attend_one(self.dec_self[last], q.reshape(B * A, K, -1), z.reshape(-1))  # [BA, D]

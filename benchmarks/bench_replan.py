@@ -1,0 +1,233 @@
+"""The p2dbm replan alone (K = 8 ego modes x N = 8 samples, T = 8 steps), on recorded SUMO scenes.
+
+    p2dbm bench planner --preset cpu|paper [--vehicles 30] [--threads 2] [--n 20] [--profile]
+
+Scenes: benchmarks/data/dense_scenes.msgpack (`python benchmarks/record_scenes.py`): with
+--vehicles above 20 the `wide` set (onramp_then_drop, observation radius widened, 33-34
+vehicles), else the `suite` set (the suite's densest scenes, 18-20 vehicles); each scene cut to
+the ego and its --vehicles - 1 nearest. Model: `cpu` the shipped
+planner_service/checkpoints/cpu_multimodal.pt; `paper` an untrained model of the paper preset
+(D = 128, 4 + 4 layers; the cost does not depend on the weights).
+
+Prints, all measured in this process:
+  replan p50/p99 (ms) of planner.search(scene) (the planner as it is wired now), and the
+    process CPU time of a replan (all threads; on a busy machine closer to the idle wall time)
+  model passes: the 7 closed-loop passes over the 64 rollouts, through `model(batch)` (what the
+    planner calls) and through `model.rollout_step` (the last layer for the sampled mode only)
+  GFLOP of one replan (torch's FLOP counter, matmul-type work; the fused self-attention fast
+    path is switched off while counting so that it is seen), achieved GFLOP/s at p50
+  peak: a dense 1024 x 1024 float32 matmul on the same threads (the practical peak)
+  naive: the same search with `planner_service.model.naive` (the paper's formula pair by pair,
+    the static tokens re-projected every pass) and its ratio to the optimised replan
+  --profile: the ops where one replan's time goes (torch.profiler, self CPU time)
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def cut(scene, n: int):
+    """The scene with only the ego and its n - 1 nearest vehicles valid."""
+    s = dataclasses.replace(scene)
+    m = s.vehicles_mask.copy()
+    idx = np.flatnonzero(m)
+    idx = idx[np.argsort(np.hypot(s.vehicles[idx, 0], s.vehicles[idx, 1]), kind="stable")][:n]
+    m[:] = False
+    m[idx] = True
+    s.vehicles_mask = m
+    return s
+
+
+def scenes_for(vehicles: int) -> list:
+    import record_scenes
+
+    sets = record_scenes.load()
+    pool = sets["suite"] if vehicles <= min(s.num_vehicles for s in sets["suite"]) else sets["wide"]
+    if vehicles > min(s.num_vehicles for s in pool):
+        from planner_service.cli import UserError
+
+        raise UserError(f"--vehicles {vehicles} exceeds the recorded scenes "
+                        f"({min(s.num_vehicles for s in pool)} vehicles); use at most that")
+    return [cut(s, vehicles) for s in pool]
+
+
+def checkpoint_for(preset: str, tmp: Path) -> Path:
+    if preset == "cpu":
+        from planner_service.planners.p2dbm import DEFAULT_CHECKPOINT
+
+        return DEFAULT_CHECKPOINT
+    import torch
+
+    from planner_service.model import checkpoint as ckpt
+    from planner_service.model.config import preset as get_preset
+    from planner_service.model.network import P2DBM
+
+    p = get_preset("paper")
+    torch.manual_seed(0)
+    path = tmp / "paper_untrained.pt"
+    ckpt.save(path, P2DBM(p.model, p.features), {"note": "untrained, for timing only"})
+    return path
+
+
+def _times(fn, items: list, n: int, cpu: list | None = None) -> np.ndarray:
+    """Wall ms of n calls (cycling through items); the process CPU ms of each go to `cpu`."""
+    out = []
+    for i in range(n):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn(items[i % len(items)])
+        out.append((time.perf_counter() - t0) * 1e3)
+        if cpu is not None:
+            cpu.append((time.process_time() - c0) * 1e3)
+    return np.asarray(out)
+
+
+def peak_gflops(reps: int = 20) -> float:
+    import torch
+
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    for _ in range(3):
+        a @ b
+    t = _times(lambda _: a @ b, [None], reps)
+    return 2 * 1024 ** 3 / (np.percentile(t, 50) * 1e-3) / 1e9
+
+
+def replan_flops(planner, scene) -> float:
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    fast = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)  # the fused path is invisible to the counter
+    try:
+        with FlopCounterMode(display=False) as counter:
+            planner.reset("flops", 0)
+            planner.search(scene)
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fast)
+    return counter.get_total_flops() / 1e9
+
+
+def model_passes(model, scene, samples: int, steps: int, n: int) -> dict:
+    """ms of the closed-loop passes of one replan (steps - 1 passes over K * N rollouts, random
+    modes), through model(batch) and through rollout_step."""
+    import torch
+
+    from planner_service.model.features import featurize, to_tensors
+
+    with torch.inference_mode():
+        f = to_tensors(featurize([scene], model.fc))
+        ctx = model.encode_context(f)
+        K = model.cfg.modes
+        B, A = K * samples, f["veh"].shape[1]
+        veh, vmask = f["veh"].expand(B, -1, -1).clone(), f["veh_mask"].expand(B, -1)
+        z = torch.randint(0, K, (B, A), generator=torch.Generator().manual_seed(0))
+        bi, ai = torch.arange(B)[:, None], torch.arange(A)[None]
+        full = lambda _: [model(dict(f, veh=veh, veh_mask=vmask), context=ctx).mean[bi, ai, z, 0]  # noqa: E731
+                          for _ in range(steps - 1)]
+        step = lambda _: [model.rollout_step(veh, vmask, ctx, z) for _ in range(steps - 1)]  # noqa: E731
+        full(None), step(None)
+        return {"forward_ms": float(np.percentile(_times(full, [None], n), 50)),
+                "rollout_step_ms": float(np.percentile(_times(step, [None], n), 50))}
+
+
+def profile_table(planner, scene, rows: int = 14) -> str:
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        planner.reset("profile", 0)
+        planner.search(scene)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from planner_service import planners
+    from planner_service.cli import UserError
+    from planner_service.model.naive import NaiveModel
+
+    if args.vehicles < 1 or args.threads < 1 or args.n < 1 or args.naive_n < 0:
+        raise UserError("--vehicles, --threads and --n must be >= 1, --naive-n >= 0")
+    torch.set_num_threads(args.threads)
+    scenes = scenes_for(args.vehicles)
+    samples, steps = 8, 8
+    with tempfile.TemporaryDirectory() as tmp:
+        planner = planners.make("p2dbm", checkpoint=checkpoint_for(args.preset, Path(tmp)), samples=samples, plan_steps=steps)
+
+    def search(scene) -> None:
+        planner.reset("bench", 0)
+        planner.search(scene)
+
+    say = (lambda *a: None) if args.json else (lambda line: print(line, flush=True))  # noqa: E731
+    load0 = os.getloadavg()[0]
+    say(f"p2dbm replan K8 N8 T8, preset {args.preset}, {args.vehicles} vehicles, {len(scenes)} recorded scenes, "
+        f"torch threads {args.threads}, load average {load0:.1f}")
+    peak = peak_gflops()
+    search(scenes[0])  # warm-up
+    cpu: list = []
+    t = _times(search, scenes, args.n, cpu)
+    out = {"preset": args.preset, "threads": args.threads, "vehicles": args.vehicles, "scenes": len(scenes),
+           "n": args.n, "p50_ms": float(np.percentile(t, 50)), "p99_ms": float(np.percentile(t, 99)),
+           "cpu_p50_ms": float(np.percentile(cpu, 50)), "peak_gflops": peak}
+    say(f"  replan            p50 {out['p50_ms']:9.1f} ms   p99 {out['p99_ms']:9.1f} ms   (n={args.n}; "
+        f"process CPU time p50 {out['cpu_p50_ms']:.0f} ms, all threads)")
+    out["gflop"] = replan_flops(planner, scenes[0])
+    out["gflops"] = out["gflop"] / (out["p50_ms"] * 1e-3)
+    say(f"  work              {out['gflop']:.2f} GFLOP per replan, {out['gflops']:.1f} GFLOP/s at p50 = "
+        f"{100 * out['gflops'] / peak:.1f} % of a dense 1024^2 matmul ({peak:.0f} GFLOP/s)")
+    out.update(model_passes(planner.model, scenes[0], samples, steps, max(1, args.n // 4)))
+    say(f"  model passes      7 x 64 rollouts: model(batch) {out['forward_ms']:.0f} ms, rollout_step {out['rollout_step_ms']:.0f} ms")
+    fast_model = planner.model
+    if args.naive_n:
+        planner.model = NaiveModel(fast_model)
+        cpu_n: list = []
+        tn = _times(search, scenes, args.naive_n, cpu_n)
+        out["naive_p50_ms"] = float(np.percentile(tn, 50))
+        out["naive_cpu_p50_ms"] = float(np.percentile(cpu_n, 50))
+        out["naive_ratio"] = out["naive_p50_ms"] / out["p50_ms"]
+        out["naive_gflop"] = replan_flops(planner, scenes[0])
+        planner.model = fast_model
+        say(f"  naive formula     p50 {out['naive_p50_ms']:9.1f} ms   {out['naive_gflop']:.2f} GFLOP   "
+            f"(CPU {out['naive_cpu_p50_ms']:.0f} ms): the optimised replan is x{out['naive_ratio']:.2f} faster "
+            f"(x{out['naive_cpu_p50_ms'] / out['cpu_p50_ms']:.2f} in CPU time)")
+    out["load_avg_1min"] = [round(load0, 2), round(os.getloadavg()[0], 2)]
+    say(f"  load average at the end {out['load_avg_1min'][1]:.1f}")
+    if args.json:
+        print(json.dumps(out, indent=2))
+    if args.profile:
+        print(profile_table(planner, scenes[0]))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
+    ap.add_argument("--vehicles", type=int, default=30)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--naive-n", type=int, default=2)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    from planner_service.cli import UserError
+
+    try:
+        return run(ap.parse_args(argv))
+    except UserError as e:
+        print(f"bench_replan: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
