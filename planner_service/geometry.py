@@ -1,4 +1,5 @@
-"""Planar geometry shared by the bridge's outcome rules and the planners (numpy only).
+"""Planar geometry shared by the bridge's outcome rules and the planners (numpy only; the
+torch twin of `to_frame`/`from_frame`, for batched rollouts, is planner_service/model/geometry.py).
 
 Boxes are arrays [..., 5] of (cx_m, cy_m, yaw_rad, length_m, width_m) in any common frame.
 """

@@ -13,8 +13,9 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from planner_service.geometry import to_frame
 from planner_service.wire import (CAPS, OBS_RADIUS_M, ROAD_RADIUS_M, ROAD_SPACING_M, ROUTE_SPACING_M, Caps, Scene,
-                                  empty_scene, encode_scene, wrap_angle)
+                                  empty_scene, encode_scene)
 
 STEP_M = 0.5  # lane polyline resolution
 
@@ -74,9 +75,7 @@ def _pose_at(lane: np.ndarray, s: float) -> np.ndarray | None:
 
 
 def _to_ego(xy: np.ndarray, yaw: np.ndarray, ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c, s = math.cos(ego[2]), math.sin(ego[2])
-    d = xy - ego[:2]
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1), wrap_angle(yaw - ego[2])
+    return to_frame(xy, yaw, ego[:2], float(ego[2]))
 
 
 def make_episode(seed: int, n_scenes: int = 20, step_s: float = 0.5, n_lanes: int | None = None,

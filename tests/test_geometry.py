@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from planner_service.geometry import boxes_overlap, from_frame, to_frame
 
@@ -50,3 +51,25 @@ def test_frame_round_trip():
     # a point straight ahead of the origin lands on +x
     ahead, _ = to_frame(o + 5 * np.array([[math.cos(oyaw), math.sin(oyaw)]]), np.zeros(1), o, oyaw)
     assert np.allclose(ahead, [[5.0, 0.0]])
+
+
+def test_the_torch_pair_equals_the_numpy_pair_and_broadcasts_over_origins():
+    torch = pytest.importorskip("torch")
+    from planner_service.model import geometry as tg
+
+    rng = np.random.default_rng(2)
+    xy, yaw = rng.normal(size=(6, 2)) * 30, rng.uniform(-3, 3, 6)
+    origins, oyaws = rng.normal(size=(4, 2)) * 10, rng.uniform(-3, 3, 4)
+    t = lambda a: torch.tensor(a, dtype=torch.float64)  # noqa: E731
+    lxy, lyaw = tg.to_frame(t(xy)[None], t(yaw)[None], t(origins)[:, None], t(oyaws)[:, None])  # [4, 6, 2], [4, 6]
+    assert lxy.shape == (4, 6, 2) and lyaw.shape == (4, 6)
+    for i in range(4):
+        nxy, nyaw = to_frame(xy, yaw, origins[i], oyaws[i])
+        np.testing.assert_allclose(lxy[i].numpy(), nxy, atol=1e-12)
+        np.testing.assert_allclose(lyaw[i].numpy(), nyaw, atol=1e-12)
+    back, byaw = tg.from_frame(lxy, lyaw, t(origins)[:, None], t(oyaws)[:, None])
+    np.testing.assert_allclose(back.numpy(), np.broadcast_to(xy, (4, 6, 2)), atol=1e-9)
+    np.testing.assert_allclose(np.cos(byaw.numpy() - yaw), 1.0, atol=1e-12)
+    assert (lyaw.abs() <= math.pi).all()
+    _, raw = tg.to_frame(t(xy), t(yaw + 10.0), t(origins[0]), t(oyaws[0]), wrap=False)
+    np.testing.assert_allclose(raw.numpy(), yaw + 10.0 - oyaws[0])

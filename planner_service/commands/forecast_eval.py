@@ -34,7 +34,7 @@ def evaluate(model, store, batch_size: int, samples: int) -> dict[str, dict[str,
         for raw in store.batches(batch_size):
             b = to_tensors(raw)
             pred = model(b, num_samples=samples)
-            cv = constant_velocity(b["veh"], model.cfg.horizon, model.fc.step_s)
+            cv = constant_velocity(b["veh"], model.fc.horizon, model.fc.step_s)
             for name, mean, logits in (("model", pred.mean, pred.logits), ("cv", cv, cv[..., 0, 0])):
                 for k, (s, n) in metric_sums(mean, logits, b["fut"], b["fut_mask"], b["veh_mask"], model.fc.scale_m).items():
                     a = acc[name].setdefault(k, [0.0, 0.0])
@@ -72,7 +72,7 @@ def route_following(model, data_dir: Path, split: str, batch_size: int, samples:
     from planner_service.data.episodes import episode_files, futures, read_episode
     from planner_service.model.features import featurize_scene, to_tensors
 
-    fc, H = model.fc, model.cfg.horizon
+    fc, H = model.fc, model.fc.horizon
     acc: dict[str, np.ndarray] = {}
     pending: list[tuple[str, dict, np.ndarray]] = []
 
@@ -140,7 +140,7 @@ def main(args: argparse.Namespace) -> int:
     print(table(res, label, k))
     if not args.no_route:
         acc = route_following(model, args.data, args.split, args.batch_size, args.samples, args.route_tol_m)
-        print(f"\nEgo route following (scenes with the ego's whole {model.cfg.horizon * model.fc.step_s:g} s future; "
+        print(f"\nEgo route following (scenes with the ego's whole {model.fc.horizon * model.fc.step_s:g} s future; "
               f"a trajectory counts if every step is within {args.route_tol_m:g} m of the route):\n")
         print(route_table(acc, args.route_tol_m))
     return 0

@@ -30,7 +30,8 @@ class FeatureConfig:
     radius_m: float = 50.0
     """Attention is masked beyond this distance between query and token (paper III-B)."""
     horizon: int = 8
-    """Future steps H (0.5 s each, 4 s)."""
+    """Future steps H (0.5 s each, 4 s): of the labels and of the model's forecasts (the one
+    place it is set: ModelConfig has no horizon of its own)."""
     step_s: float = 0.5
 
     def __post_init__(self) -> None:
@@ -54,7 +55,6 @@ class ModelConfig:
     """Feed-forward width = ff_mult * dim (reference: 512 = 4 * 128)."""
     modes: int = 8
     """K behaviour modes (1 for unimodal and cvae)."""
-    horizon: int = 8
     rel_hidden: int = 16
     """Width of the relative-pose MLP's hidden layer h_ij: the only per-pair work."""
     latent: int = 32
@@ -75,8 +75,8 @@ class ModelConfig:
             raise ValueError("dim must be divisible by heads")
         if self.variant != "multimodal" and self.modes != 1:
             raise ValueError(f"variant {self.variant} has modes = 1")
-        if min(self.enc_layers, self.dec_layers, self.modes, self.horizon, self.rel_hidden) < 1:
-            raise ValueError("layers, modes, horizon, rel_hidden must be >= 1")
+        if min(self.enc_layers, self.dec_layers, self.modes, self.rel_hidden) < 1:
+            raise ValueError("layers, modes, rel_hidden must be >= 1")
 
     @property
     def head_dim(self) -> int:
