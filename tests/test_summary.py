@@ -59,6 +59,8 @@ def test_summary_from_several_results_dirs_with_the_papers_column(tmp_path):
     if png is not None:
         assert png.stat().st_size > 5000
     assert notes == []
+    md, _, _ = summarize([tmp_path], tmp_path / "out2", seeds={0, 1})  # a common subset of seeds
+    assert "| `autopilot` | 2 |" in md.read_text() and "| `pdm` | 3 |" in md.read_text()
 
 
 def test_load_rows_refuses_a_folder_without_results_and_skips_duplicates(tmp_path):

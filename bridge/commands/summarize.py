@@ -15,14 +15,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folders of `p2dbm eval` (each with a results.csv), or results.csv files")
     p.add_argument("--out", type=Path, default=None, help="where summary.md and summary.png go (default: the first DIR)")
     p.add_argument("--title", default="Benchmark summary", help="heading of summary.md")
+    p.add_argument("--seeds", default=None, help="only these seeds, e.g. 0-4 (a common subset of every planner)")
 
 
 def main(args: argparse.Namespace) -> int:
     from bridge.summary import summarize  # noqa: PLC0415
 
     out = args.out or (args.dirs[0] if args.dirs[0].is_dir() else args.dirs[0].parent)
+    from bridge.evaluate import parse_seeds  # noqa: PLC0415
+
     try:
-        md, png, notes = summarize(args.dirs, out, args.title)
+        seeds = set(parse_seeds(args.seeds)) if args.seeds else None
+        md, png, notes = summarize(args.dirs, out, args.title, seeds)
     except ValueError as e:
         raise UserError(str(e)) from None
     except OSError as e:
