@@ -1,5 +1,7 @@
 """The architecture's import rules: bridge/ never imports torch; planner_service/ never imports
-SUMO; importing any module does nothing heavy (no libsumo, no torch, no Zenoh session)."""
+SUMO nor bridge/; importing any module does nothing heavy (no libsumo, no torch, no Zenoh
+session). Each rule twice: no such import statement anywhere in the folder (even inside a
+function), and a real import of the modules loads none of it."""
 import subprocess
 import sys
 from pathlib import Path
@@ -33,16 +35,31 @@ def test_imports_do_nothing_heavy():
     assert not mods & {"libsumo", "torch", "zenoh"}
 
 
-def test_planner_service_never_imports_bridge():
-    """The arrow runs one way: the bridge imports the planner side (wire, cli), never back."""
+def static_imports(folder: str, banned: set[str]) -> list[str]:
+    """Every import statement under `folder` (top level or inside a function) of a banned
+    top-level package, as 'path:line module'."""
     import ast
 
     offenders = []
-    for path in sorted((ROOT / "planner_service").rglob("*.py")):
+    for path in sorted((ROOT / folder).rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
-                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            offenders += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names if n.split(".")[0] == "bridge"]
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            offenders += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names if n.split(".")[0] in banned]
+    return offenders
+
+
+def test_no_module_of_the_bridge_imports_torch():
+    assert not static_imports("bridge", {"torch"})
+
+
+def test_no_module_of_the_planner_side_imports_sumo():
+    assert not static_imports("planner_service", {"libsumo", "traci", "sumolib", "sumo", "sumo_scenarios"})
+
+
+def test_planner_service_never_imports_bridge():
+    """The arrow runs one way: the bridge imports the planner side (wire, cli), never back."""
+    offenders = static_imports("planner_service", {"bridge"})
     assert not offenders, offenders
     mods = imported_after(
         "import planner_service.cli, planner_service.service, planner_service.transport, "
