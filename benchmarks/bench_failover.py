@@ -37,22 +37,22 @@ def _trial(kind: str) -> float:
     ns = f"b{port}"
     session = open_hub(port)
     discovery = Discovery(session, ns)
-    env = {"ECHO_DELAY_S": "0.05"} if kind != "hung" else {"ECHO_HANG_AFTER": "2"}
+    env = {"ECHO_DELAY_S": "0.05"} if kind != "hung" else {"ECHO_HANG_AFTER": "1"}
     try:
         with serve(port, ns, env=env) as proc:
             if not discovery.wait_for("echo", 60.0):
                 raise RuntimeError("the echo planner never came up")
             if kind == "sigterm":
                 return stop(proc, signal.SIGTERM, timeout_s=30.0)
-            p = RemotePlanner(session, discovery, "echo", ns, timeout_s=10.0 if kind == "killed" else 0.5)
+            p = RemotePlanner(session, discovery, "echo", ns, timeout_s=10.0 if kind == "killed" else 0.5,
+                              first_timeout_s=30.0)  # the run's first target may wait for a loaded machine
             p.reset("bench", 0)
-            for seq in range(2):
-                p.plan(synthetic_scene("bench", seq=seq, vehicles=10, road=100))
+            p.plan(synthetic_scene("bench", seq=0, vehicles=10, road=100))
             if kind == "killed":
                 proc.kill()
             t0 = time.monotonic()
             try:
-                for seq in range(2, 10_000):
+                for seq in range(1, 10_000):
                     p.plan(synthetic_scene("bench", seq=seq, vehicles=10, road=100))
                 raise RuntimeError(f"{kind}: the planner kept answering")
             except PlannerUnavailable:
