@@ -128,6 +128,7 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
                 bar.set_postfix(outcomes)
             submit_more()
     bar.close()
+    seeds_used |= {int(n.rsplit("__s", 1)[1].split(".")[0]) for n in have}  # also those of earlier runs
     return {"scenes": total, "episodes": len(have), "seeds": [min(seeds_used), max(seeds_used)] if seeds_used else [],
             "outcomes_this_run": outcomes}
 

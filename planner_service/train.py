@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from planner_service.data.episodes import manifest_hash
+from planner_service.data.episodes import data_fingerprint, manifest_hash
 from planner_service.data.store import Store, ensure_store
 from planner_service.model import checkpoint
 from planner_service.model.config import FeatureConfig, ModelConfig, Preset, TrainConfig, from_dict
@@ -165,13 +165,16 @@ def resume_preset(path: Path, epochs: int | None = None) -> tuple[Preset, str, d
 def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_samples: int | None = None,
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
           extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
-          init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True) -> dict[str, Any]:
+          init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True,
+          new_data: bool = False) -> dict[str, Any]:
     """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
     (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
     and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
     shuffles and schedule: the curve continues as if never interrupted); `init` starts a new
-    run from another checkpoint's weights. `stop_after_steps` ends this call after that many
-    steps without a final save (an interruption, for tests). Returns the final meta."""
+    run from another checkpoint's weights; `new_data=True` lets a resumed run go on with
+    other data (e.g. a collection regenerated in a new session). `stop_after_steps` ends this
+    call after that many steps without a final save (an interruption, for tests). Returns the
+    final meta."""
     tc = preset.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
@@ -189,21 +192,28 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     out = Path(out)
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
     meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc), "bucket": bucket,
-            "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir), "store": str(store_dir or ""),
+            "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir),
+                     "fingerprint": data_fingerprint(data_dir), "store": str(store_dir or ""),
                      "train_samples": n_train, "val_samples": len(va), "max_samples": max_samples},
             "git_commit": checkpoint.git_commit(), "params": count_parameters(model), **(extra_meta or {})}
     prog = _Progress()
     if resume:
         old, state = checkpoint.load_train_state(out)
-        od = old["meta"]["data"]
-        if od["manifest_sha256"] != meta["data"]["manifest_sha256"] or od["train_samples"] != n_train:
-            raise checkpoint.CheckpointError(f"checkpoint {out} was trained on other data ({od['dir']}, "
-                                             f"{od['train_samples']} samples): resume with that --data")
+        od, nd = old["meta"]["data"], meta["data"]
+        key = "fingerprint" if "fingerprint" in od else "manifest_sha256"
+        if od[key] != nd[key] or od["train_samples"] != n_train:
+            if not new_data:
+                raise checkpoint.CheckpointError(
+                    f"checkpoint {out} was trained on other data ({od['dir']}, {od['train_samples']} samples; "
+                    f"here {n_train}): resume with that --data, or pass --new-data to go on with this one")
+            meta["data"]["previous"] = od
         model.load_state_dict(old["state_dict"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         prog = _Progress(**old["meta"]["progress"])
+        if "previous" in meta["data"]:  # other data: this epoch's shuffle is redrawn for it
+            prog.epoch_rng, prog.step = None, min(prog.step, per_epoch - 1)
         meta["command"] = old["meta"].get("command", "?")
         meta["resumed"] = old["meta"].get("resumed", []) + [{"at_step": prog.global_step,
                                                              "command": (extra_meta or {}).get("command", "?")}]

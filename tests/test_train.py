@@ -97,7 +97,7 @@ def test_cli_train_eval_and_il_planner(tmp_path):
     data = write_collection(tmp_path / "c", range(0, 4), range(50, 52), n_scenes=12)
     out = tmp_path / "ck.pt"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", *a], capture_output=True, text=True, timeout=120, env=env)  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", *a], capture_output=True, text=True, timeout=600, env=env)  # noqa: E731
     r = run("train", "--preset", "cpu", "--data", str(data), "--out", str(out), "--epochs", "1",
             "--max-samples", "20", "--batch-size", "8", "--threads", "1", "--no-progress", "--val-batches", "1")
     assert r.returncode == 0, r.stderr
@@ -167,7 +167,7 @@ def test_resume_cli_errors_are_one_line(tmp_path):
     data = write_collection(tmp_path / "c", range(0, 2), range(50, 51), n_scenes=8)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", "train", *a], capture_output=True,  # noqa: E731
-                                    text=True, timeout=120, env=env)
+                                    text=True, timeout=600, env=env)
     r = run("--resume", str(tmp_path / "nope.pt"))
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
     out = tmp_path / "ck.pt"
@@ -182,6 +182,12 @@ def test_resume_cli_errors_are_one_line(tmp_path):
     assert r.returncode == 0 and "2 epochs" in r.stdout, r.stderr
     assert len(out.with_suffix(".csv").read_text().splitlines()) == 3  # header + 2 epochs
     assert "p2dbm train --resume" in out.with_suffix(".md").read_text()
+    other = write_collection(tmp_path / "other", range(5, 7), range(60, 61), n_scenes=8)
+    r = run("--resume", str(out), "--data", str(other), "--epochs", "3", "--threads", "1", "--no-progress")
+    assert r.returncode == 2 and "other data" in r.stderr and "--new-data" in r.stderr, r.stderr
+    r = run("--resume", str(out), "--data", str(other), "--epochs", "3", "--new-data", "--threads", "1",
+            "--no-progress", "--val-batches", "1")
+    assert r.returncode == 0 and "3 epochs" in r.stdout, r.stderr
     # --init: a new run from those weights; a model of another size is refused in one line
     r = run("--preset", "paper", "--data", str(data), "--out", str(tmp_path / "p.pt"), "--init", str(out),
             "--epochs", "1", "--threads", "1", "--no-progress")

@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="checkpoint path; FILE.csv, FILE.png and FILE.md beside it")
     p.add_argument("--resume", type=Path, metavar="CKPT",
                    help="continue the run saved in CKPT (optimiser, schedule, RNG, curve); writes CKPT")
+    p.add_argument("--new-data", action="store_true",
+                   help="with --resume: go on although --data is not the run's collection (same episodes, other files)")
     p.add_argument("--init", type=Path, metavar="CKPT", help="a new run starting from CKPT's weights")
     p.add_argument("--epochs", type=int, help="override the preset's epochs (with --resume: the run's new total)")
     p.add_argument("--save-every", type=int, default=500, help="also checkpoint every N optimiser steps (default 500)")
@@ -83,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         meta = train(data, out, p, preset_name, max_samples=max_samples, store_dir=args.store,
                      progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
-                     save_every=args.save_every, init=args.init, bucket=not args.no_bucket,
+                     save_every=args.save_every, init=args.init, bucket=not args.no_bucket, new_data=args.new_data,
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
     except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None

@@ -39,6 +39,18 @@ def manifest_hash(root: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
 
 
+def data_fingerprint(root: Path) -> str:
+    """sha256 of the episode files' names and sizes, both splits: equal for a collection
+    regenerated with the same seeds (episodes are deterministic), unlike the manifest, which
+    records the command and the outcomes of the last invocation."""
+    h = hashlib.sha256()
+    for split in SPLITS:
+        d = Path(root) / split
+        for f in sorted(d.glob("*.scenes")) if d.is_dir() else []:
+            h.update(f"{split}/{f.name} {f.stat().st_size}\n".encode())
+    return h.hexdigest()
+
+
 def raw_payloads(path: Path) -> Iterator[bytes]:
     with open(path, "rb") as f:
         for obj in msgpack.Unpacker(f, raw=False, max_bin_len=1 << 26):
