@@ -43,6 +43,6 @@ def test_ego_off_the_lanes_keeps_a_positive_speed_limit(monkeypatch):
             limits.extend(scene.vehicles[scene.vehicles_mask, 6].tolist())
 
     result = run_episode(EpisodeConfig(scenario="onramp_yield", seed=100, planner="steer_off"), _SteerOff(), hooks=[Hook()])
-    assert result["outcome"] == "offroad"
+    assert result.outcome == "offroad"
     assert min(raw) < 0  # SUMO did report the invalid value for the ego before the episode ended
     assert min(limits) > 0
