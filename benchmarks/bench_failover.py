@@ -29,6 +29,25 @@ from tests.support import open_hub, serve, stop  # noqa: E402
 from tests.synthetic import synthetic_scene  # noqa: E402
 
 
+class _WarmupFailed(RuntimeError):
+    pass
+
+
+def _trials(kind: str, n: int) -> np.ndarray:
+    """n measurements; a trial whose warm-up request failed is retried (at most 2n extra)."""
+    out: list[float] = []
+    for _ in range(3 * n):
+        try:
+            out.append(_trial(kind))
+        except _WarmupFailed as e:
+            print(f"{kind}: warm-up failed, trial repeated ({e})", file=sys.stderr)
+        if len(out) == n:
+            break
+    if not out:
+        raise SystemExit(f"bench_failover: no {kind} trial got past its warm-up")
+    return np.array(out)
+
+
 def _trial(kind: str) -> float:
     from bridge.client import Discovery, PlannerUnavailable, RemotePlanner
     from planner_service import transport
@@ -47,7 +66,10 @@ def _trial(kind: str) -> float:
             p = RemotePlanner(session, discovery, "echo", ns, timeout_s=10.0 if kind == "killed" else 0.5,
                               first_timeout_s=30.0)  # the run's first target may wait for a loaded machine
             p.reset("bench", 0)
-            p.plan(synthetic_scene("bench", seq=0, vehicles=10, road=100))
+            try:
+                p.plan(synthetic_scene("bench", seq=0, vehicles=10, road=100))
+            except PlannerUnavailable as e:  # the warm-up failed (an overloaded machine): not a measurement
+                raise _WarmupFailed(str(e)) from None
             if kind == "killed":
                 proc.kill()
             t0 = time.monotonic()
@@ -72,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         print("bench_failover: --n must be >= 1", file=sys.stderr)
         return 2
     for kind in ("killed", "hung", "sigterm"):
-        xs = np.array([_trial(kind) for _ in range(args.n)])
-        print(f"{kind:8s} n={args.n}  p50 {np.percentile(xs, 50):.3f} s  p99 {np.percentile(xs, 99):.3f} s  "
+        xs = _trials(kind, args.n)
+        print(f"{kind:8s} n={len(xs)}  p50 {np.percentile(xs, 50):.3f} s  p99 {np.percentile(xs, 99):.3f} s  "
               f"max {xs.max():.3f} s")
     return 0
 
