@@ -72,3 +72,9 @@ def test_key_expressions():
             wire.check_chunk(bad, "name")
     with pytest.raises(ValueError):
         wire.check_namespace("a//b")
+
+
+def test_pedestrian_columns_are_the_first_vehicle_columns():
+    """Planners stack pedestrians under vehicles (planners/heuristic.py) and index both by name."""
+    assert wire.VEHICLE_COLUMNS[: len(wire.PEDESTRIAN_COLUMNS)] == wire.PEDESTRIAN_COLUMNS
+    assert wire.cols("pedestrians", "x_m", "width_m") == wire.cols("vehicles", "x_m", "width_m") == [0, 5]

@@ -21,10 +21,13 @@ import numpy as np
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
-from planner_service.wire import Scene, Target, col
+from planner_service.wire import PEDESTRIAN_COLUMNS, Scene, Target, col, cols
 
 LAT_ACCEL_MPS2 = 3.0  # comfortable lateral acceleration for the curve speed cap
 ACCEL_MPS2 = 3.0  # the ego's acceleration limit (bridge.ego.EgoParams.max_accel_mps2), for the extrapolation
+# columns of the other agents: vehicles, then pedestrians (whose columns are the vehicles' first six)
+X, Y, YAW, SPEED, LENGTH, WIDTH = cols("vehicles", *PEDESTRIAN_COLUMNS)
+BOX = cols("vehicles", "x_m", "y_m", "yaw_rad", "length_m", "width_m")
 
 
 @dataclass(frozen=True)
@@ -93,14 +96,14 @@ class Autopilot(Planner):
         L, W = float(V[0, col("vehicles", "length_m")]), float(V[0, col("vehicles", "width_m")])
         others = V[m].astype(np.float64)
         peds = scene.pedestrians[scene.pedestrians_mask].astype(np.float64)
-        if len(peds):  # same layout for the first 6 columns: x, y, yaw, speed, length, width
-            others = np.concatenate([others[:, :6], peds], 0) if len(others) else peds
+        if len(peds):  # the same first columns: x, y, yaw, speed, length, width
+            others = np.concatenate([others[:, : len(PEDESTRIAN_COLUMNS)], peds], 0) if len(others) else peds
         if len(others) == 0:
             return False
         # 3. static safety box ahead (uses the current pose)
         v = scene.ego_speed_mps
         ahead = float(np.clip(((v * 3.6) / 10.0) ** 2 / 2.0 + 1.0, 2.0, 4.0))
-        boxes_now = np.concatenate([others[:, :3], others[:, 4:6]], 1)
+        boxes_now = others[:, BOX]
         safety = np.array([ahead + L / 2, 0.0, 0.0, L, W])
         if boxes_overlap(safety[None], boxes_now).any():
             return True
@@ -119,10 +122,10 @@ class Autopilot(Planner):
         fx = ego[:, 0] + off * np.cos(ego[:, 2])
         fy = ego[:, 1] + off * np.sin(ego[:, 2])
         front = np.stack([fx, fy, ego[:, 2], np.full(n, length), np.full(n, W * c.bbox_factor)], 1)  # [T, 5]
-        ox = others[None, :, 0] + others[None, :, 3] * np.cos(others[None, :, 2]) * t[:, None]
-        oy = others[None, :, 1] + others[None, :, 3] * np.sin(others[None, :, 2]) * t[:, None]
-        ob = np.stack([ox, oy, np.broadcast_to(others[None, :, 2], ox.shape),
-                       np.broadcast_to(others[None, :, 4], ox.shape), np.broadcast_to(others[None, :, 5], ox.shape)], -1)
+        o = others[None]  # [1, N, 6], constant velocity: [T, N]
+        ox = o[..., X] + o[..., SPEED] * np.cos(o[..., YAW]) * t[:, None]
+        oy = o[..., Y] + o[..., SPEED] * np.sin(o[..., YAW]) * t[:, None]
+        ob = np.stack([ox, oy] + [np.broadcast_to(o[..., k], ox.shape) for k in (YAW, LENGTH, WIDTH)], -1)
         return bool(boxes_overlap(front[:, None, :], ob).any())
 
     def plan(self, scene: Scene) -> Target:
