@@ -94,14 +94,17 @@ def _times(fn, items: list, n: int, cpu: list | None = None) -> np.ndarray:
     return np.asarray(out)
 
 
-def peak_gflops(reps: int = 20) -> float:
+def peak_gflops(reps: int = 20) -> tuple[float, float]:
+    """-> GFLOP/s of a dense 1024 x 1024 float32 matmul, by wall time and by process CPU time."""
     import torch
 
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
     for _ in range(3):
         a @ b
-    t = _times(lambda _: a @ b, [None], reps)
-    return 2 * 1024 ** 3 / (np.percentile(t, 50) * 1e-3) / 1e9
+    cpu: list = []
+    t = _times(lambda _: a @ b, [None], reps, cpu)
+    flop = 2 * 1024 ** 3 / 1e9
+    return flop / (np.percentile(t, 50) * 1e-3), flop / (np.percentile(cpu, 50) * 1e-3)
 
 
 def replan_flops(planner, scene) -> float:
@@ -174,19 +177,22 @@ def run(args: argparse.Namespace) -> int:
     load0 = os.getloadavg()[0]
     say(f"p2dbm replan K8 N8 T8, preset {args.preset}, {args.vehicles} vehicles, {len(scenes)} recorded scenes, "
         f"torch threads {args.threads}, load average {load0:.1f}")
-    peak = peak_gflops()
+    peak, peak_cpu = peak_gflops()
     search(scenes[0])  # warm-up
     cpu: list = []
     t = _times(search, scenes, args.n, cpu)
     out = {"preset": args.preset, "threads": args.threads, "vehicles": args.vehicles, "scenes": len(scenes),
            "n": args.n, "p50_ms": float(np.percentile(t, 50)), "p99_ms": float(np.percentile(t, 99)),
-           "cpu_p50_ms": float(np.percentile(cpu, 50)), "peak_gflops": peak}
+           "cpu_p50_ms": float(np.percentile(cpu, 50)), "peak_gflops": peak, "peak_gflops_cpu": peak_cpu}
     say(f"  replan            p50 {out['p50_ms']:9.1f} ms   p99 {out['p99_ms']:9.1f} ms   (n={args.n}; "
         f"process CPU time p50 {out['cpu_p50_ms']:.0f} ms, all threads)")
     out["gflop"] = replan_flops(planner, scenes[0])
     out["gflops"] = out["gflop"] / (out["p50_ms"] * 1e-3)
+    out["gflops_cpu"] = out["gflop"] / (out["cpu_p50_ms"] * 1e-3)
     say(f"  work              {out['gflop']:.2f} GFLOP per replan, {out['gflops']:.1f} GFLOP/s at p50 = "
         f"{100 * out['gflops'] / peak:.1f} % of a dense 1024^2 matmul ({peak:.0f} GFLOP/s)")
+    say(f"  by CPU time       {out['gflops_cpu']:.1f} GFLOP/s = {100 * out['gflops_cpu'] / peak_cpu:.1f} % of the "
+        f"matmul's {peak_cpu:.0f} GFLOP/s per CPU second")
     out.update(model_passes(planner.model, scenes[0], samples, steps, max(1, args.n // 4)))
     say(f"  model passes      7 x 64 rollouts: model(batch) {out['forward_ms']:.0f} ms, rollout_step {out['rollout_step_ms']:.0f} ms")
     fast_model = planner.model
