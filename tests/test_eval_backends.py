@@ -41,9 +41,10 @@ def test_eval_over_zenoh_equals_inproc_and_uses_a_served_instance(tmp_path):
     assert inproc.returncode == 0, inproc.stderr
     # an instance served under its own name (a "remote" planner joining the sweep), pdm spawned by eval
     served = subprocess.Popen([sys.executable, "-m", "bridge.cli", "serve", "--planner", "autopilot", "--name", "ap_x",
-                               "--namespace", ns], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+                               "--namespace", ns], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
     try:
+        assert "p2dbm serve: autopilot as ap_x" in served.stdout.readline()  # up (a busy machine may take a while)
         remote = _p2dbm("eval", "--planners", "ap_x,pdm", *grid, "--namespace", ns, "--out", str(tmp_path / "zenoh"),
                         env=env)
     finally:
