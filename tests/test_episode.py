@@ -108,7 +108,7 @@ def test_eval_grid_resumes(tmp_path):
     assert res.returncode == 0, res.stderr
     rows = (tmp_path / "results.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 4
-    assert "| autopilot | 4 |" in (tmp_path / "summary.md").read_text()
+    assert "| `autopilot` | 4 |" in (tmp_path / "summary.md").read_text()
     marker = tmp_path / "episodes" / "autopilot" / "onramp_yield" / "s0" / "episode.json"
     before = marker.stat().st_mtime_ns
     assert p2dbm(*args).returncode == 0
