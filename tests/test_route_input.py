@@ -114,8 +114,8 @@ def route_follow_shift_m(model, scenes) -> tuple[float, float]:
 
 @pytest.mark.integration
 @pytest.mark.xfail(strict=True, reason=(
-    "not learned yet: the committed cpu_multimodal_route.pt (fine-tuned 50 steps, 3,200 samples, from "
-    "cpu_multimodal.pt) moves the expected ego endpoint by -0.01 m when the route is mirrored (shipped "
+    "not learned yet: the committed cpu_multimodal_route.pt (fine-tuned 520 steps, ~33K samples, from "
+    "cpu_multimodal.pt) moves the expected ego endpoint by -0.04 m when the route is mirrored (shipped "
     "cpu_multimodal.pt: -0.003 m; needed: >= 2 m) and its most likely mode ends nearer its own route in 50 % "
     "of scenes (needed: 75 %). Continue the run with `p2dbm train --resume "
     "planner_service/checkpoints/cpu_multimodal_route.pt --data data/collect_route`; strict: a pass fails "
