@@ -69,6 +69,7 @@ CASES = [
     (["bench", "nope"], "invalid choice"),
     (["bench", "transport", "--n", "0"], "--n: 0 must be >= 1"),
     (["eval", "--planners", "nope", "--inproc"], "unknown planner"),
+    (["collect", "--workers", "0"], "--workers: 0 must be >= 1"),
     (["eval", "--inproc", "--scenarios", "nope"], "unknown scenario"),
     (["eval", "--inproc", "--seeds", "5-2"], "bad seed range"),
     (["eval", "--inproc", "--time-limit", "-1"], "--time-limit"),
