@@ -214,7 +214,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
     z[:, 0] = torch.as_tensor(ego_modes).repeat_interleave(N)
     cv = (torch.arange(N) >= N - cfg.cv_samples).repeat(C)
     is_fixed = torch.zeros(C, dtype=torch.bool)
-    is_fixed[C - n_prop:] = n_prop > 0
+    is_fixed[C - n_prop:] = True  # the proposals come last (empty slice without any)
     fixed = torch.zeros(C, T, 4)
     if n_prop:
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
