@@ -4,6 +4,7 @@ route: mirror the route at a T junction and the modes turn the other way."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 import torch
 
 from planner_service.commands.forecast_eval import route_distance_m
-from planner_service.model import checkpoint
+from planner_service.model import checkpoint, route_frame
 from planner_service.model.features import featurize, to_tensors
 from tests.synthetic import make_episode
 from tests.test_model import TINY
@@ -55,6 +56,73 @@ def test_old_checkpoints_load_with_the_old_route_path():
     model, meta = checkpoint.load(CKPT_DIR / "cpu_multimodal.pt")
     assert "route_in_encoder" not in meta["model"]
     assert model.cfg.route_in_encoder is False and model.fc.route_points == 4
+
+
+def _quarter_circle(radius_m: float = 20.0, n: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
+    """A left-turning route ahead of an ego at the origin heading +x: poses [1, n, 3] (scaled
+    by 50 as the featurizer's), all valid."""
+    a = torch.linspace(0.0, math.pi / 2, n, dtype=torch.float64)
+    x, y = radius_m * torch.sin(a), radius_m * (1 - torch.cos(a))
+    return torch.stack([x / 50, y / 50, a], -1)[None].float(), torch.ones(1, n, dtype=torch.bool)
+
+
+def test_route_frame_modes_follow_the_route_and_start_at_the_ego():
+    """Zero output keeps the ego where it is; pure progress stays on the route's polyline;
+    lateral offset d is to the left; no route token: flagged for the paper's parametrisation."""
+    poses, valid = _quarter_circle()
+    ego = torch.zeros(1, 3)
+    raw = torch.zeros(1, 3, 8, 4)
+    raw[:, 1, :, 0] = 3.5 / 50  # 3.5 m of progress per step: 28 m along the 31 m arc
+    raw[:, 2, :, 0], raw[:, 2, 0, 1] = 3.5 / 50, 1.0 / 50  # the same, 1 m to the left
+    xyz, has = route_frame.ego_route_poses(raw, ego, poses, valid)
+    assert has.all()
+    torch.testing.assert_close(xyz[0, 0], torch.zeros(8, 3), atol=1e-6, rtol=0)
+    route = poses[0, :, :2].double().numpy() * 50
+    on = route_distance_m(xyz[0, 1, :, :2].double().numpy() * 50, route)
+    assert on.max() < 0.05, on
+    end = xyz[0, 1, -1].double().numpy()
+    assert end[1] * 50 > 10.0 and 1.2 < end[2] < 1.7  # it turned left with the route
+    off = route_distance_m(xyz[0, 2, 1:, :2].double().numpy() * 50, route)
+    np.testing.assert_allclose(off, 1.0, atol=0.1)
+    left = xyz[0, 2, -1, :2] - xyz[0, 1, -1, :2]  # the offset is to the left of the heading
+    assert float(-torch.sin(xyz[0, 1, -1, 2]) * left[0] + torch.cos(xyz[0, 1, -1, 2]) * left[1]) > 0.9 / 50
+    _, has = route_frame.ego_route_poses(raw, ego, poses, torch.zeros_like(valid))
+    assert not has.any()
+
+
+def test_route_frame_ego_mirrors_with_its_route():
+    """The same raw outputs on a mirrored route give the mirrored trajectory."""
+    poses, valid = _quarter_circle()
+    mirrored = poses * torch.tensor([1.0, -1.0, -1.0])
+    raw = torch.randn(1, 4, 8, 4, generator=torch.Generator().manual_seed(0)) * 0.02
+    raw[..., 0] = raw[..., 0].abs() + 0.05
+    a, _ = route_frame.ego_route_poses(raw, torch.zeros(1, 3), poses, valid)
+    b, _ = route_frame.ego_route_poses(raw * torch.tensor([1.0, -1.0, -1.0, 1.0]), torch.zeros(1, 3), mirrored, valid)
+    torch.testing.assert_close(a * torch.tensor([1.0, -1.0, -1.0]), b, atol=1e-5, rtol=0)
+
+
+def test_route_frame_model_rollout_step_is_forwards_first_step():
+    """With `ego_route_frame` the planner's per-step pass still equals the full forward's first
+    step for every vehicle (the ego's read in the route's frame in both)."""
+    from planner_service.model.network import P2DBM
+
+    torch.manual_seed(0)
+    model = P2DBM(dataclasses.replace(TINY, ego_route_frame=True, route_in_encoder=True)).eval()
+    b = to_tensors(featurize(make_episode(5, n_scenes=3, n_vehicles=6, n_lanes=3)))
+    assert b["route_mask"].all(-1).any()
+    with torch.no_grad():
+        p = model(b)
+    z = torch.randint(0, TINY.modes, b["veh"].shape[:2], generator=torch.Generator().manual_seed(1))
+    step = model.rollout_step(b["veh"], b["veh_mask"], model.encode_context(b), z)
+    ai = torch.arange(z.shape[1])[None]
+    ref = p.mean[torch.arange(z.shape[0])[:, None], ai, z, 0]
+    torch.testing.assert_close(step * b["veh_mask"][..., None], ref * b["veh_mask"][..., None], atol=1e-5, rtol=0)
+    plain = P2DBM(dataclasses.replace(TINY, route_in_encoder=True)).eval()
+    plain.load_state_dict(model.state_dict())  # the flag adds no parameter
+    with torch.no_grad():
+        q = plain(b)
+    assert torch.equal(q.mean[:, 1:], p.mean[:, 1:])  # the others: the paper's reading
+    assert not torch.allclose(q.mean[:, 0], p.mean[:, 0])
 
 
 def test_route_distance_is_to_the_polyline():

@@ -9,7 +9,7 @@ from planner_service.model.config import PRESETS, VARIANTS
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
-                "route_encoder", "no_bucket")
+                "route_encoder", "ego_route_frame", "no_bucket")
 """Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
 
 
@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route-points", type=int, help="route tokens the ego sees (default 4)")
     p.add_argument("--route-stride", type=int, help="every N-th 2 m route point (default 5: 10 m apart)")
     p.add_argument("--route-encoder", action="store_true", help="the ego also attends to the route in the encoder")
+    p.add_argument("--ego-route-frame", action="store_true",
+                   help="the ego's modes are progress and offset along its route (ours; default: the paper's deltas)")
     p.add_argument("--no-bucket", action="store_true", help="random batches (default: batches of similar scene size)")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
@@ -47,6 +49,7 @@ def _new_preset(args: argparse.Namespace):
                lr=args.lr)
     feats = {k: v for k, v in (("route_points", args.route_points), ("route_stride", args.route_stride)) if v is not None}
     model = dataclasses.replace(p.model, route_in_encoder=True) if args.route_encoder else p.model
+    model = dataclasses.replace(model, ego_route_frame=True) if args.ego_route_frame else model
     return dataclasses.replace(p, model=model, features=dataclasses.replace(p.features, **feats))
 
 

@@ -67,6 +67,11 @@ class ModelConfig:
     """The ego also attends to the route tokens in every encoder layer (so its encoding, and
     through it every mode query, carries the route), not only in the decoder. False (the
     default, and what checkpoints made before this flag load as) = decoder only."""
+    ego_route_frame: bool = False
+    """The ego's modes are read in the route's frame: per step, progress along the route
+    polyline of its route tokens, lateral offset from it, yaw offset, speed (route_frame.py;
+    ours, beyond the paper). A mode that only moves forward follows the route by construction.
+    False (the default, and what older checkpoints load as) = the paper's per-step deltas."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from planner_service.model import route_frame
 from planner_service.model.attention import CrossBlock, FeedForward, RelPoseCrossAttention, Slots
 from planner_service.model.config import FeatureConfig, ModelConfig
 
@@ -230,7 +231,10 @@ class P2DBM(nn.Module):
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
             q = attn(q, attn.project(enc), ctx.dec_kv[l], slots, slots.dec_bias)
             q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)  # modes of one vehicle only
-        mean, std = self._trajectories(self.traj_head(q).view(B, A, K, self.fc.horizon, 8))
+        raw = self.traj_head(q).view(B, A, K, self.fc.horizon, 8)
+        mean, std = self._trajectories(raw)
+        if cfg.ego_route_frame:  # the ego's modes in the route's frame (route_frame.py)
+            mean = route_frame.apply_to_ego(mean, raw, veh, ctx)
         logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
 
@@ -262,7 +266,8 @@ class P2DBM(nn.Module):
                 q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)
         x = _self_attend_one(self.dec_self[last], q.reshape(B * A, K, -1), z.reshape(-1))  # [BA, D]
         ln, lin = self.traj_head
-        return F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, A, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
+        out = F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, A, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
+        return route_frame.first_step_ego(out, out[:, 0], veh, ctx) if self.cfg.ego_route_frame else out
 
     def _trajectories(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-step deltas in the previous predicted waypoint's frame -> poses in the vehicle's
