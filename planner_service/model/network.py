@@ -142,9 +142,13 @@ class P2DBM(nn.Module):
         # columns in [A vehicles | Tc context tokens]
         cols = torch.cat([torch.arange(A, device=dev).expand(B, A, A), A + road_idx,
                           (A + R + torch.arange(n_rest, device=dev)).expand(B, A, n_rest)], 2)  # [B, A, M]
-        pose = torch.cat([veh[:, None, :, :3].expand(B, A, A, 3), cpose[bi, road_idx],
+        # one context for all rows (the planner): a plain row gather, cheaper than [bi, road_idx]
+        road_pose = (ctx.poses[0].index_select(0, road_idx.reshape(-1)).view(B, A, k, 3) if Bc == 1
+                     else cpose[bi, road_idx])
+        road_valid = ctx.valid[0][road_idx] if ctx.valid.shape[0] == 1 else cvalid[bi, road_idx]
+        pose = torch.cat([veh[:, None, :, :3].expand(B, A, A, 3), road_pose,
                           cpose[:, None, R:].expand(B, A, n_rest, 3)], 2)  # [B, A, M, 3]
-        valid = torch.cat([vmask[:, None].expand(B, A, A), cvalid[bi, road_idx],
+        valid = torch.cat([vmask[:, None].expand(B, A, A), road_valid,
                            cvalid[:, None, R:].expand(B, A, n_rest)], 2)  # [B, A, M]
         kind = torch.cat([torch.zeros(A, dtype=torch.long, device=dev),
                           torch.full((k,), KINDS.index("road"), dtype=torch.long, device=dev), ctx.kind[R:]])  # [M]
@@ -171,7 +175,9 @@ class P2DBM(nn.Module):
                 t.gather(2, sel) for t in (cols, kind, enc_mask, dec_mask, x_ij, y_ij, th))
         rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, A, M, 4]
         w1 = self.rel_w1.weight  # [h, 4 + kinds]: the one-hot type column is a bias per slot
-        hp = F.relu(F.linear(rel, w1[:, :4], self.rel_w1.bias) + w1[:, 4:].T[kind])  # [B, A, M, h]
+        tb = w1[:, 4:].T + self.rel_w1.bias  # [kinds, h]: the bias of each token type
+        hp = tb.index_select(0, kind.reshape(-1))  # [B*A*M, h], filled in place (no copies)
+        hp = hp.addmm_(rel.reshape(-1, 4), w1[:, :4].T).relu_()
         # bank rows, then head-major rows of the [N * H, 2 Dh] view of the bank
         ctx_row = B * A + (torch.arange(B, device=dev) * Tc if Bc > 1 else torch.zeros(B, dtype=torch.long, device=dev))
         rows = torch.where(cols < A, (torch.arange(B, device=dev) * A)[:, None, None] + cols, ctx_row[:, None, None] + cols - A)

@@ -20,8 +20,10 @@ torch is imported only when a planner is built.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -52,6 +54,17 @@ class P2DBMConfig:
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
+    rollout_chunk: int = 0
+    """Speed, exact (ours; 0 = all rollouts in one batch): each closed-loop pass runs on chunks
+    of this many rollouts, `rollout_threads` chunks at a time on Python threads, every torch op
+    on one thread (the ops are small: two intra-op threads spend their time at the barriers,
+    and a chunk's working set stays in cache). Every rollout's pass is its own rows' arithmetic;
+    the chunks differ from one batch only in the padding of the slot lists (float rounding)."""
+    rollout_threads: int = 1
+    reactive_radius_m: float = 0.0
+    """Approximation (ours; 0 = off, every vehicle reacts): vehicles farther than this from the
+    ego at t = 0 replay their t = 0 forecast of their mode (open loop) and leave the model's
+    batch, so the reactive ones no longer see them. Its price: tests/test_search_switches.py."""
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
@@ -59,6 +72,8 @@ class P2DBMConfig:
             raise ValueError("samples, plan_steps and replan_every must be >= 1")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
+        if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0:
+            raise ValueError("rollout_chunk and reactive_radius_m must be >= 0, rollout_threads >= 1")
         if not (self.learned_modes or self.proposals):
             raise ValueError("at least one candidate set: learned_modes or proposals")
         # --planner-kw gives numbers or strings; tuples come from code
@@ -223,10 +238,11 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
-             judge: Any = None) -> Any:
+             judge: Any = None, cfg: P2DBMConfig = P2DBMConfig()) -> Any:
     """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame).
     With a `judge`, a rollout that has collided leaves the model's batch (exact: nothing after
-    its collision counts); its later states repeat its last one."""
+    its collision counts); its later states repeat its last one. cfg: the speed and
+    approximation switches (rollout_chunk, rollout_threads, reactive_radius_m)."""
     import torch
 
     from planner_service.world_model import advance, constant_velocity_step, replay_step
@@ -241,18 +257,22 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     alive = torch.ones(B, dtype=torch.bool)
     cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
     replayed = cand.is_fixed & cv  # nobody in these rollouts needs the model
+    n = _reactive(f, cfg.reactive_radius_m, model.fc.scale_m)  # vehicles 0 .. n - 1 react
     out = []
     for t in range(steps):
         if t == 0:
             delta = future[:, :, 0]  # the shared t = 0 pass
         elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
             delta = torch.zeros(B, A, 4)
+            if n < A:  # the far vehicles replay their forecast (reactive_radius_m)
+                delta[:, n:] = (replay_step(future[:, n:, t - 1], future[:, n:, t]) if t < future.shape[2]
+                                else constant_velocity_step(veh[:, n:], cv_step))
             ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
             run = alive & ~replayed
             if run.all():
-                delta = model.rollout_step(veh, vmask, ctx, cand.z)
+                delta[:, :n] = _rollout_step(model, veh[:, :n], vmask[:, :n], ctx, cand.z[:, :n], cfg)
             elif run.any():
-                delta[run] = model.rollout_step(veh[run], vmask[run], _rows(ctx, run), cand.z[run])
+                delta[run, :n] = _rollout_step(model, veh[run, :n], vmask[run, :n], _rows(ctx, run), cand.z[run, :n], cfg)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
@@ -269,6 +289,50 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     return torch.stack(out)
 
 
+def _reactive(feats: dict, radius_m: float, scale_m: float) -> int:
+    """How many vehicles react (a prefix: the featurizer orders them by distance to the ego):
+    all without a radius, else those within radius_m of the ego at t = 0 (the ego at least)."""
+    A = feats["veh"].shape[1]
+    if not radius_m:
+        return A
+    d = feats["veh"][0, :, :2].norm(dim=-1) * scale_m  # the ego frame: the ego is at 0
+    return max(1, int((d <= radius_m).sum()))
+
+
+def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig) -> Any:
+    """model.rollout_step over B rollouts, in chunks of cfg.rollout_chunk on cfg.rollout_threads
+    Python threads, each torch op on one thread (see P2DBMConfig.rollout_chunk)."""
+    import torch
+
+    B, chunk = veh.shape[0], cfg.rollout_chunk
+    if not chunk or B <= chunk:
+        return model.rollout_step(veh, vmask, ctx, z)
+    parts = [slice(i, i + chunk) for i in range(0, B, chunk)]
+    args = [(veh[p], vmask[p], _rows(ctx, p), z[p]) for p in parts]
+    if cfg.rollout_threads == 1:
+        return torch.cat([model.rollout_step(*a) for a in args])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        jobs = [_pool(cfg.rollout_threads).submit(_one_thread, model.rollout_step, *a) for a in args]
+        return torch.cat([j.result() for j in jobs])
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _one_thread(fn: Any, *args: Any) -> Any:
+    import torch
+
+    torch.set_num_threads(1)  # this worker's torch ops on one thread (the setting is per thread)
+    return fn(*args)
+
+
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """One pool per thread count, made at the first chunked pass (nothing at import time)."""
+    return ThreadPoolExecutor(threads, thread_name_prefix="p2dbm-rollout")
+
+
 def _with_route(fc: Forecast, ego: Any, feat_cfg: Any) -> Any:
     """The rollout context with the route tokens re-selected for every rolled-out ego [B, 7]."""
     import torch
@@ -281,7 +345,7 @@ def _with_route(fc: Forecast, ego: Any, feat_cfg: Any) -> Any:
 
 
 def _rows(ctx: Any, keep: Any) -> Any:
-    """A context whose per-rollout validity follows a subset `keep` [B] of the rollouts."""
+    """A context whose per-rollout validity follows a subset `keep` [B] (mask or slice) of the rollouts."""
     return ctx if ctx.valid.shape[0] == 1 else replace(ctx, valid=ctx.valid[keep])
 
 
@@ -364,7 +428,8 @@ class P2DBMPlanner(Planner):
             fc = forecast(self.model, scene, reselect)  # 1.
             cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
             judge = Judge.of(scene, scale, step_s, self.reward)
-            states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None)  # 3.
+            states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None,
+                              cfg)  # 3.
             B = cand.z.shape[0]
             vmask = fc.feats["veh_mask"].expand(B, -1)
             returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
