@@ -12,8 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_service.geometry import boxes_overlap
+
 EGO_ID = "ego"
 CONTEXT_RADIUS_M = 60.0  # front-bumper distance; covers 50 m between centres plus a car length
+PERSON_INSERT_CLEARANCE_M = 1.5  # a person appearing this close to the ego's box is not inserted
 
 
 class SumoError(RuntimeError):
@@ -67,11 +70,36 @@ class SumoWorld:
             raise SumoError(f"SUMO did not start: {e}") from None
         self._vars = None
         self._limits: dict[str, float] = {}  # last valid speed limit per vehicle
+        self.persons_dropped: list[str] = []  # persons removed as they appeared on the ego
         self.dt_s = float(self.ls.simulation.getDeltaT())
 
     # ---- time ----
     def step(self) -> None:
         self.ls.simulationStep()
+        if self._vars is not None:  # the ego is in the world
+            self._drop_persons_inserted_on_ego()
+
+    def _drop_persons_inserted_on_ego(self) -> None:
+        """SUMO inserts a person at its departure position without looking at the ego (a car
+        it only moves there): a pedestrian appearing on top of the ego, or within
+        PERSON_INSERT_CLEARANCE_M of its box, would be an unavoidable crash that no driver
+        caused (driveway_exit: persons depart where the driveway crosses the sidewalk). Such a
+        person is removed as it appears, as SUMO itself inserts vehicles only into free gaps."""
+        departed = self.ls.simulation.getDepartedPersonIDList()
+        if not departed or EGO_ID not in self.ls.vehicle.getIDList():
+            return
+        x, y, yaw, _ = self.ego_pose()
+        v = self.ls.vehicle
+        grow = 2 * PERSON_INSERT_CLEARANCE_M
+        ego = np.array([[x, y, yaw, v.getLength(EGO_ID) + grow, v.getWidth(EGO_ID) + grow]])
+        p = self.ls.person
+        for pid in departed:
+            px, py = p.getPosition(pid)  # the front, as for vehicles
+            pyaw, length = nav_deg_to_yaw(p.getAngle(pid)), p.getLength(pid)
+            box = [px - length / 2 * math.cos(pyaw), py - length / 2 * math.sin(pyaw), pyaw, length, p.getWidth(pid)]
+            if boxes_overlap(ego, np.array([box]))[0]:
+                p.remove(pid)
+                self.persons_dropped.append(pid)
 
     def time_s(self) -> float:
         return float(self.ls.simulation.getTime())
