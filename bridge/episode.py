@@ -113,8 +113,10 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
     rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit)
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="p2dbm-") as tmp:
+        # traffic for at least the scenario's own limit: a shorter --time-limit replays the
+        # same traffic (the draws depend on the duration), so a short run shows the episode's start
         route_file = traffic.write_routes(scen, cfg.seed, Path(workdir or tmp) / "routes.rou.xml",
-                                          duration_s=scen.warmup_s + time_limit + 30.0)
+                                          duration_s=scen.warmup_s + max(time_limit, scen.time_limit_s) + 30.0)
         roadmap = RoadMap.load(scen.net_file)
         route = route_polyline(scen.net_file, scen.ego_route, scen.ego_depart_lane, scen.ego_depart_pos_m, scen.goal_xy_m)
         world = SumoWorld(traffic.sumo_args(scen, route_file, cfg.seed))
