@@ -32,3 +32,36 @@ def test_a_person_departing_on_the_ego_is_not_inserted(tmp_path: Path):
         assert math.hypot(fx - x, fy - y) > 5.0 and "far" in p.getIDList() and "far" not in w.persons_dropped
     finally:
         w.close()
+
+
+class _Hold:
+    name = "hold"
+
+    def reset(self, run_id, seed):
+        pass
+
+    def plan(self, scene):
+        from planner_service.wire import Target
+
+        return Target(scene.run_id, scene.seq, 0.0, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.integration
+def test_a_shorter_time_limit_replays_the_same_traffic():
+    """`p2dbm run --time-limit 2` shows the start of the full episode, not another draw."""
+    from bridge.episode import EpisodeConfig, run_episode
+
+    def first_scenes(limit):
+        seen = []
+
+        class Hook:
+            def on_scene(self, scene):
+                if scene.seq < 15:
+                    seen.append(scene.vehicles[scene.vehicles_mask].round(3).tolist())
+
+        cfg = EpisodeConfig(scenario="roundabout_entry", seed=3, planner="hold", time_limit_s=limit)
+        run_episode(cfg, _Hold(), hooks=[Hook()])
+        return seen
+
+    short = first_scenes(1.5)
+    assert len(short) == 15 and short == first_scenes(3.0)
