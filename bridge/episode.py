@@ -58,6 +58,10 @@ class EpisodeConfig:
     time_limit_s: float | None = None  # None: the scenario's own limit
     run_id: str = ""
     ego: EgoParams = field(default_factory=EgoParams)
+    realtime: bool = False
+    """Tick on the wall clock; the planner plans as fast as it can (bridge/realtime.py)."""
+    realtime_wait_s: float = 0.1
+    """realtime: how long a tick waits for the answer to its own scene (at most 0.8 of a tick)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.dt_s <= 0.5:
@@ -120,10 +124,18 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
         roadmap = RoadMap.load(scen.net_file)
         route = route_polyline(scen.net_file, scen.ego_route, scen.ego_depart_lane, scen.ego_depart_pos_m, scen.goal_xy_m)
         world = SumoWorld(traffic.sumo_args(scen, route_file, cfg.seed))
-        driver = _SumoDrives() if planner is None else _PlannerDrives(planner, cfg.planner, cfg.ego)
+        if planner is None:
+            driver: Any = _SumoDrives()
+        elif cfg.realtime:
+            from bridge.realtime import RealtimeDrives  # noqa: PLC0415
+
+            driver = RealtimeDrives(planner, cfg.planner, cfg.ego, cfg.dt_s, min(cfg.realtime_wait_s, 0.8 * cfg.dt_s))
+        else:
+            driver = _PlannerDrives(planner, cfg.planner, cfg.ego)
         try:
             result = _Episode(cfg, scen, rules, driver, hooks, world, roadmap, route).run()
         finally:
+            getattr(driver, "close", lambda: None)()
             world.close()
     result = replace(result, wall=replace(result.wall, wall_time_s=round(time.perf_counter() - wall0, 3)))
     _call(hooks, "on_end", result.to_dict())
@@ -305,7 +317,8 @@ class _Episode:
 
 def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_info: dict) -> dict[str, Any]:
     """The `config` section of episode.json: everything that decided the episode."""
-    return {"episode": {k: v for k, v in asdict(cfg).items() if k != "ego"}, "ego": asdict(cfg.ego),
+    episode = {k: v for k, v in asdict(cfg).items() if k != "ego" and (cfg.realtime or not k.startswith("realtime"))}
+    return {"episode": episode, "ego": asdict(cfg.ego),
             "rules": asdict(rules), "planner": planner_info,
             "scenario": {"name": scen.name, "ego_route": list(scen.ego_route), "goal_xy_m": list(scen.goal_xy_m),
                          "warmup_s": scen.warmup_s}}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import sys
 import tempfile
 from pathlib import Path
@@ -90,14 +91,17 @@ def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
 
     scen = _scenario(args)
     try:
-        cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit)
+        # --realtime (its flags are the client's): the episode ticks on the wall clock, in-process
+        # or over Zenoh (bridge/realtime.py); a tick waits for its own answer at most --deadline-ms
+        cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit,
+                            realtime=args.realtime, realtime_wait_s=args.deadline_ms / 1e3)
         kw = planners.parse_kwargs(args.planner_kw)
     except ValueError as e:
         raise UserError(str(e)) from None
     if args.checkpoint is not None and not args.checkpoint.is_file():
         raise UserError(f"checkpoint {args.checkpoint} not found")
-    if args.planner == SUMO_PLANNER and (kw or args.checkpoint):
-        raise UserError("the bridge-side `sumo` driver takes no --planner-kw or --checkpoint")
+    if args.planner == SUMO_PLANNER and (kw or args.checkpoint or args.realtime):
+        raise UserError("the bridge-side `sumo` driver takes no --planner-kw, --checkpoint or --realtime")
     _check_writable(args.out, "--out", is_dir=True)
     for what in ("render", "record"):
         if getattr(args, what) is not None:
@@ -108,6 +112,8 @@ def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
             zcfg = client.ClientConfig.from_args(args)
         except ValueError as e:
             raise UserError(str(e)) from None
+        if zcfg.realtime:  # the episode keeps the wall-clock pace; each request waits for its answer
+            zcfg = dataclasses.replace(zcfg, realtime=False)
         transport.check_args(args)
     return scen, cfg, kw, zcfg
 
@@ -195,6 +201,10 @@ def main(args: argparse.Namespace) -> int:
     print(f"{r['scenario']} seed {r['seed']} planner {r['planner']}: {r['outcome'].upper()} ({r['detail']}) "
           f"after {r['sim_time_s']:.1f} s, {r['distance_m']:.0f} m, mean {r['mean_speed_mps'] * 3.6:.0f} km/h, "
           f"planner p50 {r['wall']['latency_ms_p50']:.2f} ms -> {path}")
+    rt = r["wall"]["planner_stats"].get("realtime")
+    if rt:
+        print(f"realtime: {rt['ticks']} ticks, {rt['misses']} applied an older plan, {rt['answers']} answers, "
+              f"plan age p50 {rt['plan_age_s_p50']:.1f} s / max {rt['plan_age_s_max']:.1f} s, {rt['overruns']} late ticks")
     if args.render is not None:
         print(f"rendered {args.render}", file=sys.stderr)
     return 0
