@@ -117,6 +117,35 @@ def test_cvae_scores_every_ego_latent_against_shared_futures(tiny_cvae):
     assert np.array_equal(pl2.plan(s).mode_values, t.mode_values)  # seeded by reset
 
 
+def test_cvae_when_every_rollout_collides_at_once(tiny_cvae):
+    """A standing 'pedestrian' box 400 m wide around the ego: every rollout collides in its
+    first step, and the rest of the search has no rollout left to run (it once failed on an
+    empty batch, over Zenoh)."""
+    pl = planners.make("cvae", checkpoint=tiny_cvae, ego_latents=4, samples=3, plan_steps=3)
+    pl.reset("r", 0)
+    s = straight_scene()
+    s.pedestrians[0] = (0, 0, 0, 0, 400, 400)
+    s.pedestrians_mask[0] = True
+    t = pl.plan(s)
+    validate_target(t)
+    assert t.mode_values.shape == (4,) and np.all(t.mode_values <= -pl.reward.collision + 1.0)
+    assert pl.last_search.rollouts_xy.shape[:2] == (3, 4)  # every step still drawn: [N, T+1, A, 2]
+
+
+def test_cvae_follows_its_held_plan_between_replans(tiny_cvae):
+    pl = planners.make("cvae", checkpoint=tiny_cvae, ego_latents=4, samples=3, plan_steps=3, replan_every=5)
+    pl.reset("r", 0)
+    s = straight_scene()
+    first = pl.plan(s)
+    s.seq = 1
+    held = pl.plan(s)  # p2dbm's held plan: no search, the same mode and values
+    assert pl.last_search.seq == 0 and held.mode == first.mode
+    assert np.array_equal(held.mode_values, first.mode_values)
+    s.seq = 5
+    pl.plan(s)
+    assert pl.last_search.seq == 5
+
+
 def test_cvae_refuses_a_multimodal_checkpoint(tmp_path):
     torch = pytest.importorskip("torch")
     from planner_service.model import checkpoint as ckpt
