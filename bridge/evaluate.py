@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Iterator
 
 CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps",
-              "min_gap_m", "min_ttc_s", "latency_ms_p50", "latency_ms_p99", "detail")
+              "min_gap_m", "conflict_ttc_s", "conflict_gap_m", "latency_ms_p50", "latency_ms_p99", "detail")
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
 BACKENDS = ("process", "ray")
 SPAWN_TIMEOUT_S = 300.0  # a spawned learned planner imports torch and loads its checkpoint (slow on a busy machine)
@@ -99,6 +99,8 @@ def _remote_episode(job: Job, cfg, stats) -> dict:
             result = _as_dict(run_episode(cfg, planner, [stats]))
             result["config"]["planner"] = planner.final_info()
     except client.PlannerUnavailable as e:
+        return error_result(job, str(e))
+    except client.PlannerError as e:  # the planner rejected a scene: this episode is an error, the grid goes on
         return error_result(job, str(e))
     finally:
         link.close()
@@ -266,7 +268,8 @@ def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
             w.writerow({"planner": r["planner"], "scenario": r["scenario"], "seed": r["seed"], "outcome": r["outcome"],
                         "sim_time_s": r["sim_time_s"], "distance_m": r["distance_m"],
                         "mean_speed_mps": r["mean_speed_mps"], "min_gap_m": _blank(stats.get("min_gap_m")),
-                        "min_ttc_s": _blank(stats.get("min_ttc_s")),
+                        "conflict_ttc_s": _conflict(stats, "conflict_ttc_s"),
+                        "conflict_gap_m": _conflict(stats, "conflict_gap_m"),
                         "latency_ms_p50": wall.get("latency_ms_p50", ""),
                         "latency_ms_p99": wall.get("latency_ms_p99", ""), "detail": r.get("detail", "")})
     md_path, _, _ = summarize([csv_path], out_dir, title=f"Outcome summary: {out_dir}")
@@ -275,3 +278,9 @@ def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
 
 def _blank(v: object) -> object:
     return "" if v is None else v
+
+
+def _conflict(stats: dict, key: str) -> object:
+    """A conflict statistic for results.csv: blank if the episode was run before it existed,
+    inf if the episode had no conflict (bridge.stats)."""
+    return "" if key not in stats else "inf" if stats[key] is None else stats[key]

@@ -1,10 +1,16 @@
 """Episode statistics the benchmark reports beside the outcome: the closest gap between the
-ego's box and any other vehicle's, and the smallest time-to-collision.
+ego's box and any other vehicle's, and time-to-collision of the ego's conflicts.
 
 An episode hook (numpy only): every scene is read in its ego frame.
   gap_m: the distance between the two oriented boxes (0 when they touch or overlap),
-  ttc_s: gap / closing speed, the closing speed being the relative velocity (both vehicles at
-         constant velocity) along the line between their centres; only vehicles closing in.
+  ttc_s: the time until the two boxes would first overlap if both kept their speed and
+         heading (exact: with fixed headings every separating axis is fixed and each box's
+         projection moves linearly, so the overlap is an intersection of four time
+         intervals); infinite when they would not within TTC_HORIZON_S.
+A conflict is another road user (vehicle or pedestrian) with a finite ttc_s: a car beside
+the ego in the next lane, however close, is none unless the two would touch. (The first
+version divided the gap by the closing speed along the line of centres, which made every
+overtaken car in the next lane a sub-second "TTC": ~0.2 s median for every planner.)
 """
 from __future__ import annotations
 
@@ -14,7 +20,9 @@ import numpy as np
 
 from planner_service.wire import Scene
 
-NEAR_M = 30.0  # vehicles farther than this (centre to centre) are not looked at
+NEAR_M = 30.0  # road users farther than this (centre to centre) are not looked at
+TTC_HORIZON_S = 5.0  # a constant-velocity overlap later than this is not a conflict
+BOX = [0, 1, 2, 4, 5]  # x, y, yaw, length, width in the scene's vehicle and pedestrian rows
 
 
 def _corners(b: np.ndarray) -> np.ndarray:
@@ -50,32 +58,62 @@ def box_gaps(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
     return np.where(boxes_overlap(ego[None], others), 0.0, gap)
 
 
+def box_ttc(ego: np.ndarray, others: np.ndarray, horizon_s: float = TTC_HORIZON_S) -> np.ndarray:
+    """Time [N] in seconds until box ego [6] and each of others [N, 6] (x, y, yaw, speed,
+    length, width; one frame) first overlap at constant speed and heading: 0 where they
+    overlap now, inf where they would not within horizon_s."""
+    def axes_and_velocity(b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u = np.stack([np.cos(b[..., 2]), np.sin(b[..., 2])], -1)
+        return u, np.stack([-u[..., 1], u[..., 0]], -1), u * b[..., 3:4]
+
+    ua, va, vel_a = axes_and_velocity(ego)
+    ub, vb, vel_b = axes_and_velocity(others)
+    d = others[:, :2] - ego[:2]  # [N, 2]
+    dv = vel_b - vel_a  # [N, 2]
+    lo, hi = np.zeros(len(others)), np.full(len(others), float(horizon_s))
+    for axis in (ua, va, ub, vb):  # the separating-axis test of planner_service.geometry, over time
+        reach = (ego[4] / 2 * np.abs((ua * axis).sum(-1)) + ego[5] / 2 * np.abs((va * axis).sum(-1))
+                 + others[:, 4] / 2 * np.abs((ub * axis).sum(-1)) + others[:, 5] / 2 * np.abs((vb * axis).sum(-1)) + 1e-9)
+        d0, rate = (d * axis).sum(-1), (dv * axis).sum(-1)  # projected distance: d0 + rate * t
+        moving = np.abs(rate) > 1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-reach - d0) / rate, (reach - d0) / rate
+        inside = np.abs(d0) <= reach
+        lo = np.maximum(lo, np.where(moving, np.minimum(t1, t2), np.where(inside, -np.inf, np.inf)))
+        hi = np.minimum(hi, np.where(moving, np.maximum(t1, t2), np.where(inside, np.inf, -np.inf)))
+    return np.where(lo <= hi, lo, np.inf)
+
+
 class EpisodeStats:
-    """Hook: the minimum gap and TTC over an episode (`summary()` for episode.json "stats")."""
+    """Hook: over an episode, the closest gap to any vehicle, and the smallest TTC of a
+    conflict and the closest gap to a conflicting road user (`summary()` for episode.json
+    "stats"; None where there was none)."""
 
     def __init__(self) -> None:
         self.min_gap_m = math.inf
-        self.min_ttc_s = math.inf
+        self.conflict_ttc_s = math.inf
+        self.conflict_gap_m = math.inf
 
     def on_scene(self, scene: Scene) -> None:
         v = scene.vehicles[scene.vehicles_mask].astype(np.float64)
-        if len(v) < 2:
-            return
         ego, oth = v[0], v[1:]
         oth = oth[np.hypot(oth[:, 0], oth[:, 1]) < NEAR_M]
-        if len(oth) == 0:
+        if len(oth):
+            self.min_gap_m = min(self.min_gap_m, float(box_gaps(ego[BOX], oth[:, BOX]).min()))
+        peds = scene.pedestrians[scene.pedestrians_mask].astype(np.float64)
+        users = np.concatenate([oth[:, :6], peds[np.hypot(peds[:, 0], peds[:, 1]) < NEAR_M, :6]])
+        if len(users) == 0:
             return
-        gaps = box_gaps(ego[[0, 1, 2, 4, 5]], oth[:, [0, 1, 2, 4, 5]])
-        self.min_gap_m = min(self.min_gap_m, float(gaps.min()))
-        rel_v = np.stack([oth[:, 3] * np.cos(oth[:, 2]) - ego[3], oth[:, 3] * np.sin(oth[:, 2])], 1)
-        dist = np.maximum(np.hypot(oth[:, 0], oth[:, 1]), 1e-6)
-        closing = -(oth[:, 0] * rel_v[:, 0] + oth[:, 1] * rel_v[:, 1]) / dist  # m/s, > 0: getting closer
-        ok = closing > 0.1
-        if ok.any():
-            self.min_ttc_s = min(self.min_ttc_s, float((gaps[ok] / closing[ok]).min()))
+        ttc = box_ttc(ego[:6], users)
+        conflict = np.isfinite(ttc)
+        if conflict.any():
+            self.conflict_ttc_s = min(self.conflict_ttc_s, float(ttc[conflict].min()))
+            gaps = box_gaps(ego[BOX], users[conflict][:, BOX])
+            self.conflict_gap_m = min(self.conflict_gap_m, float(gaps.min()))
 
     def summary(self) -> dict:
         def r(x: float) -> float | None:
             return round(x, 3) if math.isfinite(x) else None
 
-        return {"min_gap_m": r(self.min_gap_m), "min_ttc_s": r(self.min_ttc_s)}
+        return {"min_gap_m": r(self.min_gap_m), "conflict_ttc_s": r(self.conflict_ttc_s),
+                "conflict_gap_m": r(self.conflict_gap_m)}

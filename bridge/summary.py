@@ -26,15 +26,16 @@ PAPER_TABLE_I = {  # planner -> (row name in the paper, success, its se, static,
     "data_policy": ("Data Policy", 68.0, None, 12.5, None, 19.5, None),
     "autopilot": ("Autopilot", 85.5, None, 1.5, None, 13.0, None),
 }
+CONFLICT_KEYS = ("conflict_ttc_s", "conflict_gap_m")
 ORDER = ("p2dbm", "p2dbm_route", "open_loop", "il", "il_unimodal", "cvae", "pdm", "autopilot", "data_policy", "sumo")
 
 
-def _num(v: str) -> float | None:
+def _num(v: str, inf_ok: bool = False) -> float | None:
     try:
         x = float(v)
     except (TypeError, ValueError):
         return None
-    return x if math.isfinite(x) else None
+    return x if math.isfinite(x) or (inf_ok and x == math.inf) else None
 
 
 def load_rows(paths: list[Path]) -> tuple[list[dict], list[str]]:
@@ -69,8 +70,10 @@ def load_rows(paths: list[Path]) -> tuple[list[dict], list[str]]:
                 seen.add(key)
                 rows.append({"planner": r["planner"], "scenario": r["scenario"], "seed": int(r["seed"]),
                              "outcome": r["outcome"], **{k: _num(r.get(k, "")) for k in
-                                                          ("sim_time_s", "mean_speed_mps", "min_gap_m", "min_ttc_s",
-                                                           "latency_ms_p50", "latency_ms_p99")}})
+                                                          ("sim_time_s", "mean_speed_mps", "min_gap_m",
+                                                           "latency_ms_p50", "latency_ms_p99")},
+                             # inf: no conflict in the episode; None: run before the statistic existed
+                             **{k: _num(r.get(k, ""), inf_ok=True) for k in CONFLICT_KEYS}})
     return rows, notes
 
 
@@ -125,24 +128,30 @@ def summary_markdown(rows: list[dict], title: str = "Benchmark summary") -> str:
         cells = [f"{q[k][0]:.1f} ± {_fmt(q[k][1])}" for k in (*RATES,)] + [f"{q['other'][0]:.1f}"]
         lines.append(f"| `{p}` | {len(by_p[p])} | " + " | ".join(cells) + f" | {_paper_cell(p)} |")
     lines += ["", "## Episode statistics", "",
-              "Mean speed over all episodes; time to goal over successful ones; closest gap (box to box) and "
-              "minimum time-to-collision (constant velocity, closing speed along the line of centres): the median "
-              "over episodes of each episode's minimum; `TTC < 1 s`: episodes whose minimum TTC fell below 1 s; "
-              "latency: the median over episodes of each episode's p50 and p99 (ms, wall clock, this machine).", "",
-              "| planner | mean speed km/h | time to goal s | closest gap m | min TTC s | TTC < 1 s % | latency p50 ms | latency p99 ms |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|"]
+              "Mean speed over all episodes; time to goal over successful ones; closest gap: box to box, to any "
+              "vehicle within 30 m (the median over episodes of each episode's minimum). A conflict is a vehicle or "
+              "pedestrian whose box would overlap the ego's within 5 s if both kept speed and heading; TTC: the time "
+              "until that overlap (exact for boxes at constant velocity, 0 in contact); min TTC and conflict gap: the "
+              "median over episodes of each episode's smallest TTC and its closest gap to a conflicting road user "
+              "(`> 5`: half the episodes had no conflict); `TTC < 1 s`: episodes whose smallest TTC fell below 1 s; "
+              "`–` in these three columns: the row's episodes were run before the statistic existed (n: episodes "
+              "with it). Latency: the median over episodes of each episode's p50 and p99 (ms, wall clock, this "
+              "machine).", "",
+              "| planner | mean speed km/h | time to goal s | closest gap m | min TTC s | conflict gap m | TTC < 1 s % (n) "
+              "| latency p50 ms | latency p99 ms |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for p in order:
         rs = by_p[p]
         speeds = [r["mean_speed_mps"] for r in rs if r["mean_speed_mps"] is not None]
         ttg = [r["sim_time_s"] for r in rs if r["outcome"] == "success" and r["sim_time_s"] is not None]
-        ttc = [r["min_ttc_s"] for r in rs]
-        known = [x for x in ttc if x is not None]
-        low = 100.0 * sum(1 for x in known if x < 1.0) / len(rs) if known else None
+        ttc = [r["conflict_ttc_s"] for r in rs if r.get("conflict_ttc_s") is not None]
+        low = f"{100.0 * sum(1 for x in ttc if x < 1.0) / len(ttc):.1f} ({len(ttc)})" if ttc else "–"
         lat = [r["latency_ms_p50"] for r in rs if r["latency_ms_p50"]]  # 0 / blank: no planner was asked (sumo)
         lat99 = [r["latency_ms_p99"] for r in rs if r["latency_ms_p99"]]
         lines.append(f"| `{p}` | {_fmt(3.6 * statistics.mean(speeds) if speeds else None)} | "
                      f"{_fmt(statistics.mean(ttg) if ttg else None)} | {_fmt(_median([r['min_gap_m'] for r in rs]), 2)} | "
-                     f"{_fmt(_median(ttc), 2)} | {_fmt(low)} | {_fmt(_median(lat), 2)} | {_fmt(_median(lat99), 2)} |")
+                     f"{_conflict_cell(ttc)} | {_conflict_cell([r.get('conflict_gap_m') for r in rs])} | {low} | "
+                     f"{_fmt(_median(lat), 2)} | {_fmt(_median(lat99), 2)} |")
     lines += ["", "## Per scenario (success / static / crash %)", "",
               "| scenario | " + " | ".join(f"`{p}`" for p in order) + " |", "|---|" + "---:|" * len(order)]
     for s in scen:
@@ -154,6 +163,11 @@ def summary_markdown(rows: list[dict], title: str = "Benchmark summary") -> str:
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
+
+
+def _conflict_cell(xs: list[float | None]) -> str:
+    m = _median(xs)
+    return "> 5" if m == math.inf else _fmt(m, 2)
 
 
 def _seed_text(seeds: list[int]) -> str:
