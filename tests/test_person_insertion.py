@@ -59,9 +59,9 @@ def test_a_shorter_time_limit_replays_the_same_traffic():
                 if scene.seq < 15:
                     seen.append(scene.vehicles[scene.vehicles_mask].round(3).tolist())
 
-        cfg = EpisodeConfig(scenario="roundabout_entry", seed=3, planner="hold", time_limit_s=limit)
+        cfg = EpisodeConfig(scenario="cross_to_exit", seed=111, planner="hold", time_limit_s=limit)
         run_episode(cfg, _Hold(), hooks=[Hook()])
         return seen
 
     short = first_scenes(1.5)
-    assert len(short) == 15 and short == first_scenes(3.0)
+    assert len(short) == 15 and short == first_scenes(None)  # None: the scenario's limit (the hold ends it as static)
