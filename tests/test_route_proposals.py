@@ -1,7 +1,8 @@
 """Route-anchored proposals and the lane tracer (numpy, no SUMO)."""
 import numpy as np
 
-from planner_service.planners.route_proposals import ProposalConfig, current_lane, leaves_lane, route_proposals
+from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
+                                                      route_proposals)
 
 
 def two_lanes():
@@ -43,3 +44,17 @@ def test_current_lane_is_traced_and_a_lane_change_is_seen():
     assert not leaves_lane(stay, lane, 40.0)
     assert leaves_lane(change, lane, 40.0)
     assert len(current_lane(road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]))) == 0  # no lane under the ego
+
+
+def test_a_route_across_two_lanes_gets_the_lane_next_to_the_ego_on_its_side():
+    lane = current_lane(two_lanes())  # the ego's lane, y = 0
+    ahead = np.arange(0.0, 100.0, 2.0)
+    two_right = np.stack([ahead, -np.clip(ahead / 40.0, 0, 1) * 7.0], 1)  # crosses two lanes to the right
+    nxt = next_lane_toward(two_right, lane, 3.5, 40.0)
+    assert len(nxt) == len(lane) and np.allclose(nxt[:, 1], -3.5) and np.allclose(nxt[:, 0], lane[:, 0])
+    left = next_lane_toward(two_right * np.array([1.0, -1.0]), lane, 3.5, 40.0)
+    assert np.allclose(left[:, 1], 3.5)
+    stay = np.stack([ahead, np.full_like(ahead, 1.0)], 1)  # within half a lane: no lane change
+    assert len(next_lane_toward(stay, lane, 3.5, 40.0)) == 0
+    p = route_proposals(nxt, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))[0]
+    assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] + 3.5) < 1e-6  # a smooth change into that lane

@@ -33,7 +33,8 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
-from planner_service.planners.route_proposals import ProposalConfig, current_lane, leaves_lane, route_proposals
+from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
+                                                      route_proposals)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -51,6 +52,7 @@ class P2DBMConfig:
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
+    next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
@@ -80,6 +82,7 @@ class P2DBMConfig:
         object.__setattr__(self, "accels_mps2", _floats(self.accels_mps2))
         object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
         object.__setattr__(self, "keep_lane_accels_mps2", _floats(self.keep_lane_accels_mps2))
+        object.__setattr__(self, "next_lane_accels_mps2", _floats(self.next_lane_accels_mps2))
 
     @property
     def proposal_config(self) -> ProposalConfig:
@@ -212,10 +215,15 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         limit = float(scene.vehicles[0, 6])
         prop = [route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
-            lane = current_lane(scene.road[scene.road_mask])
-            if leaves_lane(route, lane, max(v0 * T * step_s, 20.0)):
+            road = scene.road[scene.road_mask]
+            lane = current_lane(road)
+            ahead = max(v0 * T * step_s, 20.0)
+            if leaves_lane(route, lane, ahead):
                 keep = ProposalConfig(cfg.keep_lane_accels_mps2, (0.0,))
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
+                nxt = next_lane_toward(route, lane, _lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
+                if len(nxt):  # the route crosses lanes: also one lane towards it
+                    prop.append(route_proposals(nxt, v0, limit, L, step_s, ProposalConfig(cfg.next_lane_accels_mps2, (0.0,))))
         prop = np.concatenate(prop)
         n_prop = len(prop)
         if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose
@@ -235,6 +243,12 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
         fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
     return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv)
+
+
+def _lane_width(road: np.ndarray, lane_xy: np.ndarray) -> float:
+    """The width of the road point nearest the traced lane's start (road [R, 4+], metres)."""
+    i = int(np.argmin(np.hypot(road[:, 0] - lane_xy[0, 0], road[:, 1] - lane_xy[0, 1])))
+    return float(road[i, 3])
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,

@@ -159,3 +159,26 @@ def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m
     near = pts[s <= ahead_m]
     d = np.min(np.hypot(*(near[:, None] - np.asarray(route_xy)[None, :, :2]).transpose(2, 0, 1)), 1)
     return bool(d.max() > tol_m)
+
+
+def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
+    """The centreline [n, 2] of the lane beside the traced one on the side the route goes to
+    within `ahead_m` (the trace shifted sideways by one lane width), so that a route that
+    crosses two lanes can be driven one lane at a time; empty if the route stays within half a
+    lane of the traced lane there, or if the trace has fewer than 2 points."""
+    if len(lane_xy) < 2 or len(route_xy) < 2:
+        return np.zeros((0, 2))
+    pts, s = _polyline(lane_xy)
+    route = np.asarray(route_xy, np.float64)[:, :2]
+    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
+    if len(near) == 0:
+        return np.zeros((0, 2))
+    lat = np.array([_project(pts, s, q)[1] for q in near])
+    far = lat[np.argmax(np.abs(lat))]
+    if abs(far) < lane_width_m / 2:
+        return np.zeros((0, 2))
+    seg = np.diff(pts, axis=0)
+    seg = np.concatenate([seg, seg[-1:]])
+    yaw = np.arctan2(seg[:, 1], seg[:, 0])
+    normal = np.stack([-np.sin(yaw), np.cos(yaw)], 1)
+    return pts + np.sign(far) * lane_width_m * normal
