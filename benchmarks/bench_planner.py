@@ -66,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicles", type=int, default=30, help="with --preset: vehicles per scene")
     ap.add_argument("--naive-n", type=int, default=2, help="with --preset: timed replans of the naive formulation")
     ap.add_argument("--profile", action="store_true", help="with --preset: print where the time of one replan goes")
+    ap.add_argument("--no-variants", dest="variants", action="store_false",
+                    help="with --preset: skip the faster configurations (bench_replan.VARIANTS) and their agreement")
     args = ap.parse_args(argv)
     if args.preset:
         sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -145,6 +145,45 @@ def model_passes(model, scene, samples: int, steps: int, n: int) -> dict:
                 "rollout_step_ms": float(np.percentile(_times(step, [None], n), 50))}
 
 
+VARIANTS = {
+    # name: (P2DBMConfig overrides, exact?)
+    "chunked": ({"rollout_chunk": 16}, True),
+    "chunked + reactive_radius_m=60": ({"rollout_chunk": 16, "reactive_radius_m": 60.0}, False),
+}
+
+
+def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: int, seed: int = 0) -> dict:
+    """Every scene once per configuration, interleaved (same load): the replan's wall and CPU
+    ms, the chosen ego mode against the exact (default) configuration's on the same scene and
+    seed, and the largest difference of the candidates' values."""
+    from planner_service import planners
+
+    configs = {"exact": {}, **{k: {**kw, "rollout_threads": threads} for k, (kw, _) in VARIANTS.items()}}
+    made = {k: planners.make("p2dbm", checkpoint=checkpoint, samples=samples, plan_steps=steps, **kw)
+            for k, kw in configs.items()}
+    rows: dict = {k: {"wall": [], "cpu": [], "best": [], "diff": []} for k in configs}
+    for k, pl in made.items():  # warm-up
+        pl.reset("w", seed)
+        pl.search(scenes[0])
+    for s in scenes:
+        ref = None
+        for k, pl in made.items():
+            pl.reset("v", seed)
+            c0, t0 = time.process_time(), time.perf_counter()
+            best, values, _ = pl.search(s)
+            r = rows[k]
+            r["wall"].append((time.perf_counter() - t0) * 1e3)
+            r["cpu"].append((time.process_time() - c0) * 1e3)
+            ref = ref or (best, values)
+            r["best"].append(best == ref[0])
+            r["diff"].append(float(np.abs(values - ref[1]).max()))
+    base = np.median(rows["exact"]["wall"])
+    return {k: {"p50_ms": float(np.median(r["wall"])), "cpu_p50_ms": float(np.median(r["cpu"])),
+                "speedup": float(base / np.median(r["wall"])), "agreement": float(np.mean(r["best"])),
+                "max_value_diff": max(r["diff"]), "exact": k == "exact" or VARIANTS[k][1]}
+            for k, r in rows.items()}
+
+
 def profile_table(planner, scene, rows: int = 14) -> str:
     from torch.profiler import ProfilerActivity, profile
 
@@ -166,8 +205,9 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     scenes = scenes_for(args.vehicles)
     samples, steps = 8, 8
-    with tempfile.TemporaryDirectory() as tmp:
-        planner = planners.make("p2dbm", checkpoint=checkpoint_for(args.preset, Path(tmp)), samples=samples, plan_steps=steps)
+    tmp = tempfile.TemporaryDirectory()  # the paper preset's untrained checkpoint lives here until the end
+    ckpt_path = checkpoint_for(args.preset, Path(tmp.name))
+    planner = planners.make("p2dbm", checkpoint=ckpt_path, samples=samples, plan_steps=steps)
 
     def search(scene) -> None:
         planner.reset("bench", 0)
@@ -208,6 +248,13 @@ def run(args: argparse.Namespace) -> int:
         say(f"  naive formula     p50 {out['naive_p50_ms']:9.1f} ms   {out['naive_gflop']:.2f} GFLOP   "
             f"(CPU {out['naive_cpu_p50_ms']:.0f} ms): the optimised replan is x{out['naive_ratio']:.2f} faster "
             f"(x{out['naive_cpu_p50_ms'] / out['cpu_p50_ms']:.2f} in CPU time)")
+    if args.variants:
+        out["variants"] = variants(ckpt_path, scenes, args.threads, samples, steps)
+        say(f"  configurations, each of the {len(scenes)} scenes once, interleaved (seed 0):")
+        for k, r in out["variants"].items():
+            say(f"    {k:<32} p50 {r['p50_ms']:8.1f} ms (CPU {r['cpu_p50_ms']:.0f})  x{r['speedup']:.2f}  "
+                f"{'exact' if r['exact'] else 'approx'}: same ego mode as exact on {100 * r['agreement']:.0f} %, "
+                f"values within {r['max_value_diff']:.2g}")
     out["load_avg_1min"] = [round(load0, 2), round(os.getloadavg()[0], 2)]
     say(f"  load average at the end {out['load_avg_1min'][1]:.1f}")
     if args.json:
@@ -225,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--naive-n", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--no-variants", dest="variants", action="store_false")
     ap.add_argument("--json", action="store_true")
     from planner_service.cli import UserError
 

@@ -1,0 +1,71 @@
+"""The p2dbm search's speed and approximation switches (P2DBMConfig) against the exact search on
+recorded dense SUMO scenes (benchmarks/data/dense_scenes.msgpack): `rollout_chunk` (exact)
+gives the same decision and values; `reactive_radius_m` (an approximation) chooses the exact
+search's ego mode on at least 95 % of the scenes."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from planner_service import planners
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import record_scenes  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    sets = record_scenes.load()
+    return sets["suite"] + sets["wide"]
+
+
+def _decisions(planner, scenes, seed=5):
+    out = []
+    for s in scenes:
+        planner.reset("switch", seed)
+        k, values, _ = planner.search(s)
+        out.append((k, values))
+    return out
+
+
+def test_chunked_search_equals_one_batch(scenes):
+    """Chunks of 5 rollouts (not a divisor of the 16) on 2 threads: the same chosen mode and
+    values as one batch, and torch's thread setting is restored."""
+    kw = dict(samples=2, plan_steps=4)
+    exact = _decisions(planners.make("p2dbm", **kw), scenes[::3])
+    threads = torch.get_num_threads()
+    chunked = _decisions(planners.make("p2dbm", rollout_chunk=5, rollout_threads=2, **kw), scenes[::3])
+    assert torch.get_num_threads() == threads
+    for (k0, v0), (k1, v1) in zip(exact, chunked):
+        assert k0 == k1
+        np.testing.assert_allclose(v1, v0, atol=1e-5, rtol=0)
+        assert np.ptp(v0) > 1e-3  # the modes are told apart
+
+
+def test_reactive_radius_chooses_the_exact_mode_on_95_percent_of_recorded_scenes(scenes):
+    """reactive_radius_m = 60: vehicles beyond 60 m of the ego replay their forecast. On the
+    `wide` recorded scenes (30+ vehicles within 120 m; in the suite's own scenes every vehicle
+    is within 50 m, where the switch changes nothing), two seeds each (K 8, N 4, T 8): the
+    chosen ego mode is the exact search's on >= 95 % of the 16 searches."""
+    wide = scenes[8:]
+    kw = dict(samples=4, plan_steps=8, rollout_chunk=16)
+    exact, approx = planners.make("p2dbm", **kw), planners.make("p2dbm", reactive_radius_m=60.0, **kw)
+    pairs = [(a, b) for seed in (5, 6) for a, b in zip(_decisions(exact, wide, seed), _decisions(approx, wide, seed))]
+    agree = np.mean([a[0] == b[0] for a, b in pairs])
+    assert agree >= 0.95, f"same ego mode on {100 * agree:.0f} % of {len(pairs)} searches"
+    assert max(np.abs(a[1] - b[1]).max() for a, b in pairs) > 0  # the switch did change the rollouts
+
+
+def test_switches_are_checked():
+    from planner_service.planners.p2dbm import P2DBMConfig
+
+    for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}):
+        with pytest.raises(ValueError):
+            P2DBMConfig(**bad)
