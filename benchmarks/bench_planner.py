@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", action="store_true", help="with --preset: print where the time of one replan goes")
     ap.add_argument("--no-variants", dest="variants", action="store_false",
                     help="with --preset: skip the faster configurations (bench_replan.VARIANTS) and their agreement")
+    ap.add_argument("--variant-scenes", type=int, default=0,
+                    help="with --preset: run the configurations on the first N recorded scenes only (0 = all 8)")
     args = ap.parse_args(argv)
     if args.preset:
         sys.path.insert(0, str(Path(__file__).resolve().parent))

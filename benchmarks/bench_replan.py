@@ -19,6 +19,11 @@ Prints, all measured in this process:
   peak: a dense 1024 x 1024 float32 matmul on the same threads (the practical peak)
   naive: the same search with `planner_service.model.naive` (the paper's formula pair by pair,
     the static tokens re-projected every pass) and its ratio to the optimised replan
+  configurations (VARIANTS, skipped with --no-variants): the exact one, `rollout_chunk` (exact:
+    the passes in chunks of 16 rollouts on --threads Python threads, one torch thread per op)
+    and `reactive_radius_m` (an approximation), every scene once per configuration,
+    interleaved so that they share the load: p50, the ratio to the exact one, the share of
+    scenes on which the chosen ego mode is the exact one's, and the largest value difference
   --profile: the ops where one replan's time goes (torch.profiler, self CPU time)
 """
 from __future__ import annotations
@@ -249,8 +254,9 @@ def run(args: argparse.Namespace) -> int:
             f"(CPU {out['naive_cpu_p50_ms']:.0f} ms): the optimised replan is x{out['naive_ratio']:.2f} faster "
             f"(x{out['naive_cpu_p50_ms'] / out['cpu_p50_ms']:.2f} in CPU time)")
     if args.variants:
-        out["variants"] = variants(ckpt_path, scenes, args.threads, samples, steps)
-        say(f"  configurations, each of the {len(scenes)} scenes once, interleaved (seed 0):")
+        vs = scenes[:args.variant_scenes or len(scenes)]
+        out["variants"] = variants(ckpt_path, vs, args.threads, samples, steps)
+        say(f"  configurations, each of {len(vs)} scenes once, interleaved (seed 0):")
         for k, r in out["variants"].items():
             say(f"    {k:<32} p50 {r['p50_ms']:8.1f} ms (CPU {r['cpu_p50_ms']:.0f})  x{r['speedup']:.2f}  "
                 f"{'exact' if r['exact'] else 'approx'}: same ego mode as exact on {100 * r['agreement']:.0f} %, "
@@ -273,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--naive-n", type=int, default=2)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--no-variants", dest="variants", action="store_false")
+    ap.add_argument("--variant-scenes", type=int, default=0, help="the variants on the first N scenes (0 = all)")
     ap.add_argument("--json", action="store_true")
     from planner_service.cli import UserError
 
