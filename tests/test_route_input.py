@@ -196,3 +196,26 @@ def test_the_route_decides_where_the_trained_ego_modes_go():
     model, _ = checkpoint.load(ROUTE_CKPT)
     shift, nearer = route_follow_shift_m(model, scenes)
     assert shift >= MIN_FOLLOW_M and nearer >= 0.75, (shift, nearer)
+
+
+def test_the_p2dbm_planner_plans_with_a_route_frame_checkpoint(tmp_path):
+    """The planner needs no change for the flag: forecast, reactive rollouts (route tokens
+    re-selected per rolled-out ego) and the plan are finite, and the plan starts at its mode."""
+    from planner_service import planners
+    from planner_service.model.config import preset
+    from planner_service.model.network import P2DBM
+    from tests.synthetic import synthetic_scene
+
+    p = preset("cpu")
+    cfg = dataclasses.replace(p.model, dim=32, heads=2, enc_layers=1, dec_layers=1, route_in_encoder=True,
+                              ego_route_frame=True)
+    torch.manual_seed(0)
+    path = tmp_path / "tiny_route_frame.pt"
+    checkpoint.save(path, P2DBM(cfg, dataclasses.replace(p.features, route_points=12, route_stride=2)), {})
+    pl = planners.make("p2dbm", checkpoint=path, samples=2, plan_steps=3)
+    pl.reset("r", 0)
+    s = synthetic_scene(seq=0, vehicles=12, road=300, seed=1)
+    assert s.route_mask.any()
+    t = pl.plan(s)
+    assert np.isfinite([t.x_m, t.y_m, t.yaw_rad, t.speed_mps]).all() and np.isfinite(t.mode_values).all()
+    assert np.allclose(t.plan[0, :2], [t.x_m, t.y_m])
