@@ -33,6 +33,7 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
+from planner_service.planners.neighbours import hold_neighbours
 from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
                                                       route_proposals)
 from planner_service.wire import Scene, Target
@@ -53,6 +54,7 @@ class P2DBMConfig:
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
+    hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
@@ -294,6 +296,8 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
         elif cv.any():
             delta = delta.clone()
             delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], cv_step)
+        if cfg.hold_neighbours:  # ours: no yielding to a cut-in before the ego is in their lane
+            delta = hold_neighbours(veh, delta, vmask, model.fc.scale_m, cv_step)
         nxt = advance(veh, delta * vmask[..., None])
         nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
         prev, veh = veh, torch.where(alive[:, None, None], nxt, veh)
