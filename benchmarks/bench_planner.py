@@ -71,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant-scenes", type=int, default=0,
                     help="with --preset: run the configurations on the first N recorded scenes only (0 = all 8)")
     args = ap.parse_args(argv)
+    from planner_service.planners import set_torch_threads
+
+    set_torch_threads(args.threads)  # before torch loads: idle OpenMP threads sleep (see there)
     if args.preset:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         import bench_replan

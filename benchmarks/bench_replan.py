@@ -127,12 +127,16 @@ def replan_flops(planner, scene) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def model_passes(model, scene, samples: int, steps: int, n: int) -> dict:
+def model_passes(model, scene, samples: int, steps: int, n: int, threads: int = 1) -> dict:
     """ms of the closed-loop passes of one replan (steps - 1 passes over K * N rollouts, random
-    modes), through model(batch) and through rollout_step."""
+    modes), through model(batch), through rollout_step, and through rollout_step in chunks of
+    16 rollouts on `threads` Python threads (P2DBMConfig.rollout_chunk)."""
     import torch
 
     from planner_service.model.features import featurize, to_tensors
+    from planner_service.planners.p2dbm import P2DBMConfig, _rollout_step
+
+    chunked = P2DBMConfig(rollout_chunk=16, rollout_threads=threads)
 
     with torch.inference_mode():
         f = to_tensors(featurize([scene], model.fc))
@@ -145,9 +149,11 @@ def model_passes(model, scene, samples: int, steps: int, n: int) -> dict:
         full = lambda _: [model(dict(f, veh=veh, veh_mask=vmask), context=ctx).mean[bi, ai, z, 0]  # noqa: E731
                           for _ in range(steps - 1)]
         step = lambda _: [model.rollout_step(veh, vmask, ctx, z) for _ in range(steps - 1)]  # noqa: E731
-        full(None), step(None)
+        chunk = lambda _: [_rollout_step(model, veh, vmask, ctx, z, chunked) for _ in range(steps - 1)]  # noqa: E731
+        full(None), step(None), chunk(None)
         return {"forward_ms": float(np.percentile(_times(full, [None], n), 50)),
-                "rollout_step_ms": float(np.percentile(_times(step, [None], n), 50))}
+                "rollout_step_ms": float(np.percentile(_times(step, [None], n), 50)),
+                "rollout_step_chunked_ms": float(np.percentile(_times(chunk, [None], n), 50))}
 
 
 VARIANTS = {
@@ -199,6 +205,9 @@ def profile_table(planner, scene, rows: int = 14) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner_service.planners import set_torch_threads
+
+    set_torch_threads(args.threads)  # before torch loads: idle OpenMP threads sleep (see there)
     import torch
 
     from planner_service import planners
@@ -238,8 +247,9 @@ def run(args: argparse.Namespace) -> int:
         f"{100 * out['gflops'] / peak:.1f} % of a dense 1024^2 matmul ({peak:.0f} GFLOP/s)")
     say(f"  by CPU time       {out['gflops_cpu']:.1f} GFLOP/s = {100 * out['gflops_cpu'] / peak_cpu:.1f} % of the "
         f"matmul's {peak_cpu:.0f} GFLOP/s per CPU second")
-    out.update(model_passes(planner.model, scenes[0], samples, steps, max(1, args.n // 4)))
-    say(f"  model passes      7 x 64 rollouts: model(batch) {out['forward_ms']:.0f} ms, rollout_step {out['rollout_step_ms']:.0f} ms")
+    out.update(model_passes(planner.model, scenes[0], samples, steps, max(1, args.n // 4), args.threads))
+    say(f"  model passes      7 x 64 rollouts: model(batch) {out['forward_ms']:.0f} ms, rollout_step {out['rollout_step_ms']:.0f} ms, "
+        f"rollout_step in chunks of 16 on {args.threads} threads {out['rollout_step_chunked_ms']:.0f} ms")
     fast_model = planner.model
     if args.naive_n:
         planner.model = NaiveModel(fast_model)

@@ -29,6 +29,9 @@ def main() -> None:
     ap.add_argument("--batching", default="random,bucket",
                     help="random batches and/or the training loop's batches of similar scene size")
     args = ap.parse_args()
+    from planner_service.planners import set_torch_threads
+
+    set_torch_threads(args.threads)  # as `p2dbm train`: before torch loads (OMP_WAIT_POLICY)
     import torch
 
     from planner_service.data.store import Store, ensure_store

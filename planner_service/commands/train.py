@@ -55,13 +55,15 @@ def _new_preset(args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> int:
     from planner_service.cli import UserError
+    from planner_service.planners import set_torch_threads
+
+    set_torch_threads(args.threads)  # before torch loads (OMP_WAIT_POLICY: see there)
     import torch
 
     from planner_service.data.episodes import DataError
     from planner_service.model.checkpoint import CheckpointError
     from planner_service.train import resume_preset, train
 
-    torch.set_num_threads(args.threads)
     try:
         if args.resume:
             given = [k for k in RUN_SETTINGS if getattr(args, k) not in (None, False)]

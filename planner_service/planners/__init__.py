@@ -3,6 +3,7 @@ their module; learned ones import torch only when built."""
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any, Callable
 
 from planner_service.planners.base import Planner
@@ -68,6 +69,8 @@ def set_torch_threads(threads: int) -> None:
     if threads < 0:
         raise ValueError(f"threads must be >= 0, got {threads}")
     if threads:
+        if threads > 1:  # idle OpenMP threads sleep instead of spinning (read when torch loads):
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # on a busy machine x6 (README, Benchmarks)
         import torch
 
         if torch.get_num_threads() != threads:
