@@ -25,6 +25,12 @@ CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_
               "min_gap_m", "conflict_ttc_s", "conflict_gap_m", "latency_ms_p50", "latency_ms_p99", "detail")
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
 BACKENDS = ("process", "ray")
+REMOTE_TIMEOUT_S = 60.0
+"""eval's default wait for one target of a served planner before calling it hung (`p2dbm run`'s
+is 10 s). A searching planner's replan is 1-3 s of CPU here (cvae: 8 model passes over K*N
+rollouts); on this 2-core machine at load 10, or at nice 10, that is over 10 s of wall time,
+and the episode ended planner_unavailable ("unresponsive"). A dead or stopped planner is still
+noticed within the 1 s link lease."""
 SPAWN_TIMEOUT_S = 300.0  # a spawned learned planner imports torch and loads its checkpoint (slow on a busy machine)
 
 
@@ -35,6 +41,7 @@ class ZenohLink:
 
     namespace: str
     connect: tuple[str, ...] = ()
+    timeout_s: float = REMOTE_TIMEOUT_S  # a served planner silent this long is hung
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,7 @@ def _remote_episode(job: Job, cfg, stats) -> dict:
 
     ccfg = client.ClientConfig(planner=job.planner, namespace=job.zenoh.namespace, connect=job.zenoh.connect,
                                spawn=False, discover_s=10.0, monitor=False, checkpoint=job.checkpoint,
+                               timeout_s=job.zenoh.timeout_s, first_timeout_s=max(120.0, job.zenoh.timeout_s),
                                planner_kw=job.planner_kw)
     try:
         link = client.Link(ccfg)

@@ -85,3 +85,37 @@ def test_ray_backend_equals_process_backend(tmp_path):
     # resumable: nothing left to run, the results are read back
     again = run_grid(jobs(tmp_path / "ray"), 2, progress=False, backend="ray")
     assert sorted(r["seed"] for r in again) == [100, 101]
+
+
+def test_cvae_over_zenoh_equals_inproc(tmp_path):
+    """The cvae planner spawned by eval (`p2dbm serve`, a torch search behind Zenoh) drives
+    the same episodes as in the worker processes; a tiny random-weight checkpoint keeps it short."""
+    torch = pytest.importorskip("torch")
+    import dataclasses
+
+    from planner_service.model import checkpoint as ckpt
+    from planner_service.model.config import preset
+    from planner_service.model.network import P2DBM
+
+    p = preset("cpu", variant="cvae")
+    torch.manual_seed(0)
+    path = tmp_path / "tiny_cvae.pt"
+    ckpt.save(path, P2DBM(dataclasses.replace(p.model, dim=32, heads=2, enc_layers=1, dec_layers=1, latent=8),
+                          p.features), {"note": "random weights for tests"})
+    port = 20000 + transport.free_port() % 30000
+    env = _env(port)
+    grid = ["--planners", "cvae", "--scenarios", "onramp_yield", "--seeds", "100,101", "--time-limit", "4",
+            "--workers", "2", "--no-progress", "--checkpoint", str(path), "--planner-kw", "ego_latents=3",
+            "--planner-kw", "samples=2", "--planner-kw", "threads=1"]
+    inproc = _p2dbm("eval", *grid, "--inproc", "--out", str(tmp_path / "inproc"), env=env)
+    assert inproc.returncode == 0, inproc.stderr
+    remote = _p2dbm("eval", *grid, "--namespace", f"cv{port}", "--out", str(tmp_path / "zenoh"), env=env)
+    assert remote.returncode == 0, remote.stdout[-2000:] + remote.stderr[-2000:]
+    assert "planner cvae: started" in remote.stdout
+    a, b = _episodes(tmp_path / "inproc", "cvae"), _episodes(tmp_path / "zenoh", "cvae")
+    assert sorted(a) == sorted(b) == ["s100", "s101"]
+    for seed in a:
+        assert b[seed]["outcome"] != "error", b[seed]["detail"]
+        for k in SAME:
+            assert a[seed][k] == b[seed][k], (seed, k)
+        assert b[seed]["wall"]["planner_stats"]["transport"] == "zenoh"

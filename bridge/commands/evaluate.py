@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="checkpoint for learned planners")
     p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
                    help="planner option, repeatable (e.g. replan_every=5 samples=4 threads=1)")
+    p.add_argument("--timeout-s", type=float, default=None, metavar="S",
+                   help="over Zenoh: a planner that does not answer within this is hung (default 60: a search "
+                        "planner on a busy machine takes over 10 s; a dead or stopped one is noticed within 2 s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--finished-only", action="store_true",
                    help="run nothing: write results.csv and the summary from the grid's episodes finished so far")
@@ -62,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
     import contextlib  # noqa: PLC0415
 
     from bridge.episode import SUMO_PLANNER  # noqa: PLC0415
-    from bridge.evaluate import ZenohLink, run_grid, served_planners, write_results  # noqa: PLC0415
+    from bridge.evaluate import REMOTE_TIMEOUT_S, ZenohLink, run_grid, served_planners, write_results  # noqa: PLC0415
     from planner_service import planners  # noqa: PLC0415
 
     names = [p.strip() for p in args.planners.split(",") if p.strip()]
@@ -87,7 +90,12 @@ def main(args: argparse.Namespace) -> int:
         from planner_service import transport  # noqa: PLC0415
 
         transport.check_args(args)
-        zenoh = ZenohLink(args.namespace, tuple(args.connect))
+        timeout_s = REMOTE_TIMEOUT_S if args.timeout_s is None else args.timeout_s
+        if not 0 < timeout_s <= 3600:
+            raise UserError("--timeout-s must be in (0, 3600] seconds")
+        zenoh = ZenohLink(args.namespace, tuple(args.connect), timeout_s)
+    elif args.timeout_s is not None:
+        raise UserError("--timeout-s is for planners over Zenoh (without --inproc)")
     jobs = _jobs(args, names, zenoh)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.finished_only:

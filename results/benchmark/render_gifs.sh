@@ -5,8 +5,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 planners=("$@")
-[ ${#planners[@]} -gt 0 ] || planners=(autopilot pdm cvae)
+[ ${#planners[@]} -gt 0 ] || planners=(p2dbm p2dbm_route open_loop cvae pdm il il_unimodal autopilot data_policy sumo)
 for p in "${planners[@]}"; do
-  python -m bridge.cli run --scenario onramp_short --seed 0 --planner "$p" --inproc --quiet \
+  kw=(--planner-kw threads=1)  # torch: one thread, as in the grid
+  case $p in sumo|autopilot|data_policy|pdm) kw=() ;; esac
+  python -m bridge.cli run --scenario onramp_short --seed 0 --planner "$p" --inproc --quiet "${kw[@]}" \
     --out "runs/gif/$p" --render "results/benchmark/onramp_short_s0_$p.gif"
 done
