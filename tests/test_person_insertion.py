@@ -7,7 +7,7 @@ import pytest
 
 import sumo_scenarios
 from bridge import traffic
-from bridge.sumo_world import EGO_ID, SumoWorld
+from bridge.sumo_world import EGO_ID, PERSON_INSERT_CLEARANCE_M, SumoWorld
 
 
 @pytest.mark.integration
@@ -22,14 +22,17 @@ def test_a_person_departing_on_the_ego_is_not_inserted(tmp_path: Path):
         lane_pos = w.ls.vehicle.getLanePosition(EGO_ID)
         p.add("on_ego", edge, lane_pos - 2.0)  # 2 m behind the front bumper: inside the ego's box
         p.appendWalkingStage("on_ego", [edge], 0.0)
+        p.add("ahead", edge, lane_pos + 4.0)  # 4 m ahead of the front bumper: within a stopping distance
+        p.appendWalkingStage("ahead", [edge], 0.0)
         far_edge = scen.pedestrians[0].edges[0]
         p.add("far", far_edge, 5.0)
         p.appendWalkingStage("far", [far_edge], 20.0)
         w.step()
-        assert "on_ego" in w.persons_dropped
+        assert "on_ego" in w.persons_dropped and "ahead" in w.persons_dropped
         assert "on_ego" not in p.getIDList()
         fx, fy = p.getPosition("far")
-        assert math.hypot(fx - x, fy - y) > 5.0 and "far" in p.getIDList() and "far" not in w.persons_dropped
+        assert math.hypot(fx - x, fy - y) > PERSON_INSERT_CLEARANCE_M + 4.5 and "far" in p.getIDList()
+        assert "far" not in w.persons_dropped
     finally:
         w.close()
 
