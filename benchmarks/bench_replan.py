@@ -7,7 +7,8 @@ Scenes: benchmarks/data/dense_scenes.msgpack (`python benchmarks/record_scenes.p
 vehicles), else the `suite` set (the suite's densest scenes, 18-20 vehicles); each scene cut to
 the ego and its --vehicles - 1 nearest. Model: `cpu` the shipped
 planner_service/checkpoints/cpu_multimodal.pt; `paper` an untrained model of the paper preset
-(D = 128, 4 + 4 layers; the cost does not depend on the weights).
+(D = 128, 4 + 4 layers; the cost does not depend on the weights, but its rollouts collide at
+once, so it is timed with prune_collided off: all 64 rollouts for all 7 passes).
 
 Prints, all measured in this process:
   replan p50/p99 (ms) of planner.search(scene) (the planner as it is wired now), and the
@@ -163,14 +164,15 @@ VARIANTS = {
 }
 
 
-def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: int, seed: int = 0) -> dict:
+def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: int, seed: int = 0,
+             base: dict | None = None) -> dict:
     """Every scene once per configuration, interleaved (same load): the replan's wall and CPU
     ms, the chosen ego mode against the exact (default) configuration's on the same scene and
     seed, and the largest difference of the candidates' values."""
     from planner_service import planners
 
     configs = {"exact": {}, **{k: {**kw, "rollout_threads": threads} for k, (kw, _) in VARIANTS.items()}}
-    made = {k: planners.make("p2dbm", checkpoint=checkpoint, samples=samples, plan_steps=steps, **kw)
+    made = {k: planners.make("p2dbm", checkpoint=checkpoint, samples=samples, plan_steps=steps, **(base or {}), **kw)
             for k, kw in configs.items()}
     rows: dict = {k: {"wall": [], "cpu": [], "best": [], "diff": []} for k in configs}
     for k, pl in made.items():  # warm-up
@@ -221,7 +223,10 @@ def run(args: argparse.Namespace) -> int:
     samples, steps = 8, 8
     tmp = tempfile.TemporaryDirectory()  # the paper preset's untrained checkpoint lives here until the end
     ckpt_path = checkpoint_for(args.preset, Path(tmp.name))
-    planner = planners.make("p2dbm", checkpoint=ckpt_path, samples=samples, plan_steps=steps)
+    # an untrained model's rollouts collide at once and would leave the batch: the paper preset
+    # is timed with every rollout kept, the cost a trained model pays when none collides
+    keep = {"prune_collided": False} if args.preset == "paper" else {}
+    planner = planners.make("p2dbm", checkpoint=ckpt_path, samples=samples, plan_steps=steps, **keep)
 
     def search(scene) -> None:
         planner.reset("bench", 0)
@@ -265,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
             f"(x{out['naive_cpu_p50_ms'] / out['cpu_p50_ms']:.2f} in CPU time)")
     if args.variants:
         vs = scenes[:args.variant_scenes or len(scenes)]
-        out["variants"] = variants(ckpt_path, vs, args.threads, samples, steps)
+        out["variants"] = variants(ckpt_path, vs, args.threads, samples, steps, base=keep)
         say(f"  configurations, each of {len(vs)} scenes once, interleaved (seed 0):")
         for k, r in out["variants"].items():
             say(f"    {k:<32} p50 {r['p50_ms']:8.1f} ms (CPU {r['cpu_p50_ms']:.0f})  x{r['speedup']:.2f}  "

@@ -69,3 +69,19 @@ def test_switches_are_checked():
     for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}):
         with pytest.raises(ValueError):
             P2DBMConfig(**bad)
+
+
+def test_more_than_one_torch_thread_sets_a_passive_openmp_wait_policy():
+    """set_torch_threads (every planner process, `p2dbm train`) makes idle OpenMP threads sleep,
+    before torch loads, unless the variable is set; one thread leaves it alone."""
+    import os
+    import subprocess
+
+    code = ("import os; from planner_service.planners import set_torch_threads as s; s({n}); "
+            "print(os.environ.get('OMP_WAIT_POLICY', '-'))")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    run = lambda n, e: subprocess.run([sys.executable, "-c", code.format(n=n)], capture_output=True, text=True,  # noqa: E731
+                                      cwd=ROOT, env=e, check=True).stdout.strip()
+    assert run(0, env) == "PASSIVE"  # torch's default: a thread per core (no torch import here)
+    assert run(0, {**env, "OMP_WAIT_POLICY": "ACTIVE"}) == "ACTIVE"
+    assert run(1, env) == "-"

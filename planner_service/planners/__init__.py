@@ -68,9 +68,10 @@ def set_torch_threads(threads: int) -> None:
     in-process run); 0 leaves torch's default. torch is imported only when threads > 0."""
     if threads < 0:
         raise ValueError(f"threads must be >= 0, got {threads}")
+    if threads != 1:  # more than one torch thread (0: torch's default, one per core): idle OpenMP
+        # threads sleep instead of spinning; read when torch loads. On a busy machine x6 (README, Benchmarks)
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     if threads:
-        if threads > 1:  # idle OpenMP threads sleep instead of spinning (read when torch loads):
-            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # on a busy machine x6 (README, Benchmarks)
         import torch
 
         if torch.get_num_threads() != threads:
