@@ -2,7 +2,7 @@
 import numpy as np
 
 from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
-                                                      route_proposals)
+                                                      route_proposals, smooth_route)
 
 
 def two_lanes():
@@ -58,3 +58,16 @@ def test_a_route_across_two_lanes_gets_the_lane_next_to_the_ego_on_its_side():
     assert len(next_lane_toward(stay, lane, 3.5, 40.0)) == 0
     p = route_proposals(nxt, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))[0]
     assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] + 3.5) < 1e-6  # a smooth change into that lane
+
+
+def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_bends():
+    x = np.arange(0.0, 80.0, 2.0)
+    straight = np.stack([x, np.zeros_like(x)], 1)
+    assert np.allclose(smooth_route(straight, 5.0)[:, 1], 0.0, atol=1e-9)
+    jump = np.stack([x, np.where(x < 40.0, 0.0, 5.3)], 1)  # an on-ramp's lane end: 5.3 m sideways at once
+    d = np.diff(smooth_route(jump, 6.0), axis=0)
+    assert np.arctan2(d[:, 1], d[:, 0]).max() < 0.5  # not a 90 degree swerve
+    th = np.linspace(0.0, np.pi, 60)
+    bend = 20.0 * np.stack([np.cos(th), np.sin(th)], 1)
+    r = np.hypot(*smooth_route(bend, 3.0)[15:-15].T)
+    assert np.all(np.abs(r - 20.0) < 0.35)  # ~sigma^2 / 2R inwards

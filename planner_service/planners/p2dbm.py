@@ -35,7 +35,7 @@ from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.planners.neighbours import hold_neighbours
 from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
-                                                      route_proposals)
+                                                      route_proposals, smooth_route)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -54,6 +54,7 @@ class P2DBMConfig:
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
+    route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
@@ -215,7 +216,8 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
     if cfg.proposals:
         route = scene.route[scene.route_mask, :2]
         limit = float(scene.vehicles[0, 6])
-        prop = [route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
+        path = smooth_route(route, max(1.5, cfg.route_smoothing_s * v0)) if cfg.route_smoothing_s else route
+        prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
             road = scene.road[scene.road_mask]
             lane = current_lane(road)

@@ -78,6 +78,28 @@ def _along(pts: np.ndarray, s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, n
     return xy, np.arctan2(d[:, 1], d[:, 0])
 
 
+def smooth_route(route_xy: np.ndarray, sigma_m: float, spacing_m: float = 1.0) -> np.ndarray:
+    """The route [Q, 2+] resampled every spacing_m of arc length and smoothed with a Gaussian
+    of sigma_m (metres of arc length) -> [Q', 2]; both ends are extended straight before
+    smoothing, so a straight route stays put. A route whose lanes connect with a jump (the
+    on-ramps' lane ends: 5.3 m sideways within 5 m, a 70 degree swerve) becomes a lane change
+    spread over about 4 sigma_m; a bend of radius R moves inwards by about sigma_m^2 / 2R."""
+    pts, s = _polyline(route_xy)
+    if sigma_m <= 0:
+        return pts
+    q = np.arange(0.0, s[-1] + 1e-9, spacing_m)
+    xy, _ = _along(pts, s, q)
+    pad = int(np.ceil(3 * sigma_m / spacing_m))
+    head = xy[0] - (xy[1] - xy[0]) / max(np.hypot(*(xy[1] - xy[0])), 1e-9) * spacing_m * np.arange(pad, 0, -1)[:, None] \
+        if len(xy) > 1 else np.repeat(xy[:1], pad, 0)
+    tail = xy[-1] + (xy[-1] - xy[-2]) / max(np.hypot(*(xy[-1] - xy[-2])), 1e-9) * spacing_m * np.arange(1, pad + 1)[:, None] \
+        if len(xy) > 1 else np.repeat(xy[-1:], pad, 0)
+    ext = np.concatenate([head, xy, tail])
+    k = np.exp(-0.5 * (np.arange(-pad, pad + 1) * spacing_m / sigma_m) ** 2)
+    k /= k.sum()
+    return np.stack([np.convolve(ext[:, 0], k, "valid"), np.convolve(ext[:, 1], k, "valid")], 1)
+
+
 def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
                     cfg: ProposalConfig = ProposalConfig()) -> np.ndarray:
     """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
