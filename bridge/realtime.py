@@ -117,8 +117,10 @@ class RealtimeDrives(_PlannerDrives):
             self._pending = scene  # replaces a scene the planner has not started
             self._cv.notify_all()
             answered = lambda: self._error is not None or (self._fresh is not None and self._fresh[0].seq == scene.seq)  # noqa: E731
-            if first:  # nothing to hold yet: the first answer is waited for
+            if first:  # nothing to hold yet: the first answer is waited for, and the clock starts then
                 self._cv.wait_for(lambda: self._error is not None or self._fresh is not None)
+                self._t0 = time.perf_counter() - scene.seq * self.dt_s
+                self._next_tick = self._t0 + (scene.seq + 1) * self.dt_s
             else:
                 self._cv.wait_for(answered, timeout=max(deadline - time.perf_counter(), 0.0))
             if self._error is not None:

@@ -59,14 +59,24 @@ class _Slow:
         return self.inner.plan(scene)
 
 
+class _Clock:
+    """Wall time of every tick's scene."""
+
+    def __init__(self):
+        self.t = []
+
+    def on_scene(self, scene):
+        self.t.append(time.perf_counter())
+
+
 @pytest.mark.integration
 def test_realtime_episode_keeps_the_wall_clock_and_records_plan_ages():
-    t0 = time.perf_counter()
-    r = run_episode(EpisodeConfig("onramp_short", 0, "slow", time_limit_s=3.0, realtime=True), _Slow())
-    wall = time.perf_counter() - t0
+    clock = _Clock()
+    r = run_episode(EpisodeConfig("onramp_short", 0, "slow", time_limit_s=3.0, realtime=True), _Slow(), [clock])
     rt = r.wall.planner_stats["realtime"]
     assert r.ticks == 30 and rt["ticks"] == 30
-    assert wall < 3.0 * 0.25 * 10 / 2  # far less than lockstep's 30 x 0.25 s
+    ticks_s = clock.t[-1] - clock.t[1]  # from the tick after the first answer to the last: 28 ticks
+    assert 2.8 - 0.05 <= ticks_s < 28 * 0.25  # the wall clock's pace, far from lockstep's 0.25 s per tick
     assert 6 <= rt["answers"] <= 15  # one answer per ~2.5 ticks (the newest scene each time)
     assert rt["misses"] >= 30 - rt["answers"] - 1  # ticks without an answer for their own scene
     assert rt["plan_age_s_p50"] >= 0.1 and rt["plan_age_s_max"] >= 0.2
