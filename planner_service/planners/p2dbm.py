@@ -57,6 +57,7 @@ class P2DBMConfig:
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
+    cv_steps: int = 0  # ... for their first cv_steps steps only, then they react (a reaction time; 0 = all T steps)
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     rollout_chunk: int = 0
@@ -73,7 +74,7 @@ class P2DBMConfig:
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
-        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1 or self.cv_samples < 0:
+        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1 or self.cv_samples < 0 or self.cv_steps < 0:
             raise ValueError("samples, plan_steps and replan_every must be >= 1")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
@@ -274,7 +275,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     cv_step = step_s / model.fc.scale_m
     alive = torch.ones(B, dtype=torch.bool)
     cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
-    replayed = cand.is_fixed & cv  # nobody in these rollouts needs the model
+    replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
     n = _reactive(f, cfg.reactive_radius_m, model.fc.scale_m)  # vehicles 0 .. n - 1 react
     out = []
     for t in range(steps):
@@ -295,7 +296,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
-        elif cv.any():
+        elif cv.any() and (cfg.cv_steps == 0 or t < cfg.cv_steps):
             delta = delta.clone()
             delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], cv_step)
         if cfg.hold_neighbours:  # ours: no yielding to a cut-in before the ego is in their lane
