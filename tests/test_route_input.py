@@ -19,7 +19,9 @@ from tests.test_model import TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 CKPT_DIR = Path(__file__).resolve().parents[1] / "planner_service" / "checkpoints"
-ROUTE_CKPT = CKPT_DIR / "cpu_multimodal_route.pt"
+ROUTE_CKPT = CKPT_DIR / "cpu_multimodal_routeframe.pt"
+"""Route-aware data, the route in the encoder and the ego's modes in the route's frame
+(cpu_multimodal_route.pt, the same data without the route frame, moved it by -0.04 m)."""
 MIN_FOLLOW_M = 2.0
 """Mirroring a left-turn route must move the ego's expected endpoint (probability-weighted over
 the modes) at least this far to the right (the shipped decoder-only checkpoint: <= 0.07 m)."""
@@ -181,15 +183,8 @@ def route_follow_shift_m(model, scenes) -> tuple[float, float]:
 
 
 @pytest.mark.integration
-@pytest.mark.xfail(strict=True, reason=(
-    "not learned yet: the committed cpu_multimodal_route.pt (fine-tuned 520 steps, ~33K samples, from "
-    "cpu_multimodal.pt) moves the expected ego endpoint by -0.04 m when the route is mirrored (shipped "
-    "cpu_multimodal.pt: -0.003 m; needed: >= 2 m) and its most likely mode ends nearer its own route in 50 % "
-    "of scenes (needed: 75 %). Continue the run with `p2dbm train --resume "
-    "planner_service/checkpoints/cpu_multimodal_route.pt --data data/collect_route`; strict: a pass fails "
-    "until this marker is removed."))
 def test_the_route_decides_where_the_trained_ego_modes_go():
-    """The route-aware checkpoint: at the stop line of a T junction, the route turning left
+    """The route-frame checkpoint: at the stop line of a T junction, the route turning left
     vs the same route mirrored (turning right) moves the expected ego endpoint left by at
     least MIN_FOLLOW_M, and the most likely mode ends nearer its own route in most scenes."""
     scenes = _junction_scenes()
