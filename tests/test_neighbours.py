@@ -22,7 +22,7 @@ def test_only_parallel_cars_beside_or_behind_the_ego_in_the_next_lane_are_held()
     mask = torch.ones(1, 7, dtype=torch.bool)
     assert beside_not_in_lane(veh, mask, 1.0).tolist() == [[False, True, True, False, False, False, False]]
     delta = torch.full((1, 7, 4), -1.0)  # a braking forecast for everybody
-    out = hold_neighbours(veh, delta, mask, 1.0, 0.5)
+    out = hold_neighbours(veh, delta, mask, 1.0, 0.5)  # scale 1: speeds in m/s, 0.5 s
     assert torch.allclose(out[0, 1], torch.tensor([4.5, 0, 0, 0])) and torch.allclose(out[0, 2], torch.tensor([6.0, 0, 0, 0]))
     assert torch.equal(out[0, [0, 3, 4, 5, 6]], delta[0, [0, 3, 4, 5, 6]])
     mask[0, 1] = False  # padding is never held

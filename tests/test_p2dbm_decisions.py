@@ -118,3 +118,19 @@ def test_a_pedestrian_between_two_steps_is_hit():
     ped = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.5, 0.5]])
     assert not pedestrian_hits(ego1, ped, 0.5, s) and not pedestrian_hits(ego0, ped, 0.0, s)
     assert pedestrian_hits(ego1, ped, 0.5, s, prev_ego=ego0, step_s=0.5, substeps=5)
+
+
+@pytest.mark.parametrize("cv_steps, moved_m", [(0, 8 * 2.5), (2, 2 * 2.5)])
+def test_constant_velocity_samples_hold_the_others_speed_for_cv_steps(cv_steps, moved_m):
+    """The stub's other car never moves; in the extra constant-velocity sample it keeps its
+    5 m/s for cv_steps steps (all T steps with 0), then reacts (here: stands) again."""
+    scene = road_scene()
+    scene.vehicles[1, 3] = 5.0
+    model = StubModel([(5.0, 0.0, 0.0, 0.0)] * 8)
+    cfg = P2DBMConfig(samples=2, cv_samples=1, cv_steps=cv_steps, plan_steps=8)
+    fc = p2dbm.forecast(model, scene)
+    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
+    states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s, cfg=cfg)
+    x = states[-1, :, 1, 0] * FC.scale_m - 30.0  # [B] how far the other car went
+    assert torch.allclose(x[cand.cv], torch.tensor(moved_m), atol=1e-4)
+    assert torch.allclose(x[~cand.cv], torch.tensor(0.0), atol=1e-4)

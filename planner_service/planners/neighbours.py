@@ -46,7 +46,7 @@ def beside_not_in_lane(veh: Any, vmask: Any, scale: float, rule: NeighbourRule =
 def hold_neighbours(veh: Any, delta: Any, vmask: Any, scale: float, cv_step: float,
                     rule: NeighbourRule = NeighbourRule()) -> Any:
     """delta [B, A, 4] with the neighbours' steps (see `beside_not_in_lane`) replaced by
-    constant velocity (cv_step: one step's duration / scale)."""
+    constant velocity (cv_step: one step's duration, seconds)."""
     from planner_service.world_model import constant_velocity_step
 
     hold = beside_not_in_lane(veh, vmask, scale, rule)

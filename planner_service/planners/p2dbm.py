@@ -272,7 +272,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     veh = f["veh"].expand(B, -1, -1).clone()
     ai = torch.arange(A)[None].expand(B, A)
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
-    cv_step = step_s / model.fc.scale_m
+    cv_step = step_s  # scaled speed x seconds = scaled distance (it was step_s / scale_m: 1/50 of the speed)
     alive = torch.ones(B, dtype=torch.bool)
     cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
     replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
