@@ -103,13 +103,33 @@ def test_route_frame_ego_mirrors_with_its_route():
     torch.testing.assert_close(a * torch.tensor([1.0, -1.0, -1.0]), b, atol=1e-5, rtol=0)
 
 
+def test_route_frame_offset_relaxes_back_to_the_route():
+    """An ego 3 m left of a straight route: held with relax 0, back within 0.1 m after 4 s with
+    a 1 s time constant, and one step at a time (re-projected) equals the whole horizon."""
+    poses = torch.tensor([[[x / 50, -3.0 / 50, 0.0] for x in range(2, 50, 4)]])
+    valid = torch.ones(1, poses.shape[1], dtype=torch.bool)
+    raw = torch.zeros(1, 1, 8, 4)
+    raw[..., 0] = 5.0 / 50
+    held, _ = route_frame.ego_route_poses(raw, torch.zeros(1, 3), poses, valid)
+    back, _ = route_frame.ego_route_poses(raw, torch.zeros(1, 3), poses, valid, relax_steps=2.0)
+    torch.testing.assert_close(held[0, 0, :, 1], torch.zeros(8), atol=1e-6, rtol=0)
+    assert abs(float(back[0, 0, -1, 1]) * 50 + 3.0) < 0.1 and float(back[0, 0, 0, 1]) * 50 < -1.0
+    ego = torch.zeros(1, 3)
+    for k in range(3):  # step by step from each reached pose (scene frame)
+        step, _ = route_frame.ego_route_poses(raw[:, :, :1], ego, poses, valid, relax_steps=2.0)
+        c, s_ = torch.cos(ego[0, 2]), torch.sin(ego[0, 2])
+        x, y = ego[0, 0] + c * step[0, 0, 0, 0] - s_ * step[0, 0, 0, 1], ego[0, 1] + s_ * step[0, 0, 0, 0] + c * step[0, 0, 0, 1]
+        ego = torch.stack([x, y, ego[0, 2] + step[0, 0, 0, 2]])[None]
+        torch.testing.assert_close(ego[0, :2], back[0, 0, k, :2], atol=1e-5, rtol=0)
+
+
 def test_route_frame_model_rollout_step_is_forwards_first_step():
     """With `ego_route_frame` the planner's per-step pass still equals the full forward's first
     step for every vehicle (the ego's read in the route's frame in both)."""
     from planner_service.model.network import P2DBM
 
     torch.manual_seed(0)
-    model = P2DBM(dataclasses.replace(TINY, ego_route_frame=True, route_in_encoder=True)).eval()
+    model = P2DBM(dataclasses.replace(TINY, ego_route_frame=True, route_in_encoder=True, ego_route_relax_s=1.0)).eval()
     b = to_tensors(featurize(make_episode(5, n_scenes=3, n_vehicles=6, n_lanes=3)))
     assert b["route_mask"].all(-1).any()
     with torch.no_grad():

@@ -72,6 +72,11 @@ class ModelConfig:
     polyline of its route tokens, lateral offset from it, yaw offset, speed (route_frame.py;
     ours, beyond the paper). A mode that only moves forward follows the route by construction.
     False (the default, and what older checkpoints load as) = the paper's per-step deltas."""
+    ego_route_relax_s: float = 0.0
+    """With ego_route_frame: the ego's lateral offset from the route at t = 0 decays with this
+    time constant (s) in every mode (on top of the learned offsets), so a mode that drifted off
+    the route returns to it; 0 (the default) = the offset is held. The demonstrators stay on
+    the route, so the data cannot teach the correction."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -80,6 +85,8 @@ class ModelConfig:
             raise ValueError("dim must be divisible by heads")
         if self.variant != "multimodal" and self.modes != 1:
             raise ValueError(f"variant {self.variant} has modes = 1")
+        if self.ego_route_relax_s < 0:
+            raise ValueError("ego_route_relax_s must be >= 0 (0: hold the offset)")
         if min(self.enc_layers, self.dec_layers, self.modes, self.rel_hidden) < 1:
             raise ValueError("layers, modes, rel_hidden must be >= 1")
 

@@ -240,7 +240,7 @@ class P2DBM(nn.Module):
         raw = self.traj_head(q).view(B, A, K, self.fc.horizon, 8)
         mean, std = self._trajectories(raw)
         if cfg.ego_route_frame:  # the ego's modes in the route's frame (route_frame.py)
-            mean = route_frame.apply_to_ego(mean, raw, veh, ctx)
+            mean = route_frame.apply_to_ego(mean, raw, veh, ctx, cfg.ego_route_relax_s / self.fc.step_s)
         logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
 
@@ -273,7 +273,9 @@ class P2DBM(nn.Module):
         x = _self_attend_one(self.dec_self[last], q.reshape(B * A, K, -1), z.reshape(-1))  # [BA, D]
         ln, lin = self.traj_head
         out = F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, A, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
-        return route_frame.first_step_ego(out, out[:, 0], veh, ctx) if self.cfg.ego_route_frame else out
+        if not self.cfg.ego_route_frame:
+            return out
+        return route_frame.first_step_ego(out, out[:, 0], veh, ctx, self.cfg.ego_route_relax_s / self.fc.step_s)
 
     def _trajectories(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-step deltas in the previous predicted waypoint's frame -> poses in the vehicle's

@@ -100,17 +100,21 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
-def ego_route_poses(raw: torch.Tensor, ego: torch.Tensor, poses: torch.Tensor, valid: torch.Tensor) -> tuple:
+def ego_route_poses(raw: torch.Tensor, ego: torch.Tensor, poses: torch.Tensor, valid: torch.Tensor,
+                    relax_steps: float = 0.0) -> tuple:
     """raw [B, K, H, >=3] the ego's per-step (ds, dd, dyaw, ...) -> (x, y, yaw) [B, K, H, 3] in
     the ego's current frame, and has_route [B] (rows without a valid route token: use the
     paper's parametrisation). ego [B, 3] and the route tokens' poses [B, Q, 3] / valid [B, Q]
-    in the scene frame."""
+    in the scene frame. relax_steps > 0: the initial offset d0 decays as exp(-k / relax_steps)
+    at step k (memoryless, so rollout_step's one step at a time matches forward)."""
     xy, yaw, n = route_in_ego_frame(poses, valid, ego)
     v = polyline(xy, yaw, n)
     s0, d0 = project_origin(v)
     _, _, h0 = frenet_to_xy(v, s0[:, None], d0[:, None])
     s = s0[:, None, None] + raw[..., 0].cumsum(-1)
-    d = d0[:, None, None] + raw[..., 1].cumsum(-1)
+    k = torch.arange(1, raw.shape[-2] + 1, dtype=raw.dtype, device=raw.device)
+    keep = torch.exp(-k / relax_steps) if relax_steps > 0 else torch.ones_like(k)  # [H]
+    d = d0[:, None, None] * keep + raw[..., 1].cumsum(-1)
     x, y, head = frenet_to_xy(v, s, d)
     out_yaw = _wrap(head - h0[:, :, None]) + raw[..., 2].cumsum(-1)
     return torch.stack([x, y, out_yaw], -1), n > 0
@@ -122,21 +126,22 @@ def route_tokens(ctx) -> tuple:
     return ctx.poses[:, ctx.poses.shape[1] - q:], ctx.valid[:, ctx.valid.shape[1] - q:]
 
 
-def apply_to_ego(mean: torch.Tensor, raw: torch.Tensor, veh: torch.Tensor, ctx) -> torch.Tensor:
+def apply_to_ego(mean: torch.Tensor, raw: torch.Tensor, veh: torch.Tensor, ctx, relax_steps: float = 0.0) -> torch.Tensor:
     """Prediction mean [B, A, K, H, 4] with the ego's (x, y, yaw) replaced by its route-frame
     reading of raw [B, A, K, H, >=3] where the scene has route tokens."""
     B = veh.shape[0]
     poses, valid = route_tokens(ctx)
-    xyz, has = ego_route_poses(raw[:, 0], veh[:, 0, :3], poses.expand(B, -1, -1), valid.expand(B, -1))
+    xyz, has = ego_route_poses(raw[:, 0], veh[:, 0, :3], poses.expand(B, -1, -1), valid.expand(B, -1), relax_steps)
     ego = torch.where(has[:, None, None, None], torch.cat([xyz, mean[:, 0, ..., 3:]], -1), mean[:, 0])
     return torch.cat([ego[:, None], mean[:, 1:]], 1)
 
 
-def first_step_ego(delta: torch.Tensor, raw0: torch.Tensor, veh: torch.Tensor, ctx) -> torch.Tensor:
+def first_step_ego(delta: torch.Tensor, raw0: torch.Tensor, veh: torch.Tensor, ctx, relax_steps: float = 0.0) -> torch.Tensor:
     """rollout_step's output delta [B, A, 4] with the ego's first step (dx, dy, dyaw in its
     current frame) from the route-frame reading of its raw step raw0 [B, >=3]."""
     B = veh.shape[0]
     poses, valid = route_tokens(ctx)
-    xyz, has = ego_route_poses(raw0[:, None, None], veh[:, 0, :3], poses.expand(B, -1, -1), valid.expand(B, -1))
+    xyz, has = ego_route_poses(raw0[:, None, None], veh[:, 0, :3], poses.expand(B, -1, -1), valid.expand(B, -1),
+                               relax_steps)
     ego = torch.where(has[:, None], torch.cat([xyz[:, 0, 0], delta[:, 0, 3:]], -1), delta[:, 0])
     return torch.cat([ego[:, None], delta[:, 1:]], 1)
