@@ -531,3 +531,14 @@ def _p2dbm_route(**kw: Any) -> Planner:
     return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
                                                "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2,
                                                "ped_margin_m": ROUTE_PED_MARGIN_M, **kw})
+
+
+ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
+
+
+@register("p2dbm_rf")
+def _p2dbm_rf(**kw: Any) -> Planner:
+    """The paper's planner (the K learned ego modes, the reactive learned others) on the
+    route-frame checkpoint: its ego modes are expressed along the route (ModelConfig
+    ego_route_frame), so they follow it; see the README's route-aware model section."""
+    return P2DBMPlanner(**{"checkpoint": ROUTEFRAME_CHECKPOINT, "name": "p2dbm_rf", **BENCHMARK, **kw})
