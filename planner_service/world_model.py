@@ -143,7 +143,8 @@ def replay_step(prev: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
 
 
 def constant_velocity_step(veh: torch.Tensor, step_s: float) -> torch.Tensor:
-    """Every vehicle straight ahead at its current speed for step_s -> delta [B, A, 4]."""
+    """Every vehicle straight ahead at its current speed for step_s seconds -> delta [B, A, 4]
+    (speeds and distances in the same units: scaled speed x seconds = scaled distance)."""
     d = torch.zeros(*veh.shape[:-1], 4, dtype=veh.dtype, device=veh.device)
     d[..., 0] = veh[..., 3] * step_s
     return d

@@ -57,6 +57,19 @@ def echo_target(scene: wire.Scene) -> wire.Target:
                        mode=0, mode_values=np.array([1.0, 2.0], np.float32))
 
 
+class FixedTarget:
+    """Answers every scene with the same target (ego frame): a driver whose outcome is known."""
+
+    def __init__(self, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, name: str = "fixed"):
+        self.name, self.target = name, (x_m, y_m, yaw_rad, speed_mps)
+
+    def reset(self, run_id: str, seed: int) -> None:
+        pass
+
+    def plan(self, scene: wire.Scene) -> wire.Target:
+        return wire.Target(scene.run_id, scene.seq, *self.target)
+
+
 def register_test_planners() -> None:
     if "echo" not in planners._FACTORIES:
         planners.register("echo")(Echo)

@@ -8,6 +8,7 @@ import pytest
 import sumo_scenarios
 from bridge import traffic
 from bridge.sumo_world import EGO_ID, PERSON_INSERT_CLEARANCE_M, SumoWorld
+from tests.support import FixedTarget
 
 
 @pytest.mark.integration
@@ -37,18 +38,6 @@ def test_a_person_departing_on_the_ego_is_not_inserted(tmp_path: Path):
         w.close()
 
 
-class _Hold:
-    name = "hold"
-
-    def reset(self, run_id, seed):
-        pass
-
-    def plan(self, scene):
-        from planner_service.wire import Target
-
-        return Target(scene.run_id, scene.seq, 0.0, 0.0, 0.0, 0.0)
-
-
 @pytest.mark.integration
 def test_a_shorter_time_limit_replays_the_same_traffic():
     """`p2dbm run --time-limit 2` shows the start of the full episode, not another draw."""
@@ -63,7 +52,7 @@ def test_a_shorter_time_limit_replays_the_same_traffic():
                     seen.append(scene.vehicles[scene.vehicles_mask].round(3).tolist())
 
         cfg = EpisodeConfig(scenario="cross_to_exit", seed=111, planner="hold", time_limit_s=limit)
-        run_episode(cfg, _Hold(), hooks=[Hook()])
+        run_episode(cfg, FixedTarget(0.0, 0.0, 0.0, 0.0, name="hold"), hooks=[Hook()])
         return seen
 
     short = first_scenes(1.5)

@@ -4,19 +4,7 @@ import pytest
 
 import bridge.sumo_world as sw
 from bridge.episode import EpisodeConfig, run_episode
-from planner_service.wire import Target
-
-
-class _SteerOff:
-    """Aims 45 degrees to the left until the ego leaves the road."""
-
-    name = "steer_off"
-
-    def reset(self, run_id, seed):
-        pass
-
-    def plan(self, scene):
-        return Target(scene.run_id, scene.seq, 3.0, 3.0, 0.8, 8.0)
+from tests.support import FixedTarget
 
 
 def test_sanitize_keeps_last_valid_limit():
@@ -42,7 +30,8 @@ def test_ego_off_the_lanes_keeps_a_positive_speed_limit(monkeypatch):
         def on_scene(self, scene):
             limits.extend(scene.vehicles[scene.vehicles_mask, 6].tolist())
 
-    result = run_episode(EpisodeConfig(scenario="onramp_yield", seed=100, planner="steer_off"), _SteerOff(), hooks=[Hook()])
+    steer_off = FixedTarget(3.0, 3.0, 0.8, 8.0, name="steer_off")  # aims 45 degrees left until the ego leaves the road
+    result = run_episode(EpisodeConfig(scenario="onramp_yield", seed=100, planner="steer_off"), steer_off, hooks=[Hook()])
     assert result.outcome == "offroad"
     assert min(raw) < 0  # SUMO did report the invalid value for the ego before the episode ended
     assert min(limits) > 0

@@ -75,7 +75,7 @@ class P2DBMConfig:
 
     def __post_init__(self) -> None:
         if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1 or self.cv_samples < 0 or self.cv_steps < 0:
-            raise ValueError("samples, plan_steps and replan_every must be >= 1")
+            raise ValueError("samples, plan_steps and replan_every must be >= 1, cv_samples and cv_steps >= 0")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
         if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0:
@@ -272,7 +272,6 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     veh = f["veh"].expand(B, -1, -1).clone()
     ai = torch.arange(A)[None].expand(B, A)
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
-    cv_step = step_s  # scaled speed x seconds = scaled distance (it was step_s / scale_m: 1/50 of the speed)
     alive = torch.ones(B, dtype=torch.bool)
     cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
     replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
@@ -285,7 +284,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = torch.zeros(B, A, 4)
             if n < A:  # the far vehicles replay their forecast (reactive_radius_m)
                 delta[:, n:] = (replay_step(future[:, n:, t - 1], future[:, n:, t]) if t < future.shape[2]
-                                else constant_velocity_step(veh[:, n:], cv_step))
+                                else constant_velocity_step(veh[:, n:], step_s))
             ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
             run = alive & ~replayed
             if run.all():
@@ -295,12 +294,12 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
-            delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], cv_step)], 1)
+            delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], step_s)], 1)
         elif cv.any() and (cfg.cv_steps == 0 or t < cfg.cv_steps):
             delta = delta.clone()
-            delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], cv_step)
+            delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], step_s)
         if cfg.hold_neighbours:  # ours: no yielding to a cut-in before the ego is in their lane
-            delta = hold_neighbours(veh, delta, vmask, model.fc.scale_m, cv_step)
+            delta = hold_neighbours(veh, delta, vmask, model.fc.scale_m, step_s)
         nxt = advance(veh, delta * vmask[..., None])
         nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
         prev, veh = veh, torch.where(alive[:, None, None], nxt, veh)
