@@ -1,8 +1,8 @@
 """Route-anchored proposals and the lane tracer (numpy, no SUMO)."""
 import numpy as np
 
-from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
-                                                      route_proposals, smooth_route)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
+                                                      next_lane_toward, route_proposals, smooth_route)
 
 
 def two_lanes():
@@ -32,6 +32,26 @@ def test_a_lateral_offset_is_reached_while_rolling():
     assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] - 3.5) < 1e-6  # smooth, then on the offset
     still = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (3.5,)))[0]
     assert np.allclose(still[:, :3], 0.0, atol=1e-6)  # no sideways motion at standstill
+
+
+def test_tracked_proposals_are_drivable_where_the_route_jumps_sideways():
+    # an on-ramp's lane connection: 5.3 m sideways within 4 m, as route_polyline gives it
+    route = np.array([[x, 0.0] for x in range(-2, 10, 2)] + [[11, 2.0], [12, 4.0], [13, 5.3]]
+                     + [[x, 5.3] for x in range(15, 80, 2)], float)
+    tr = Tracker()
+    raw = route_proposals(route, 12.5, 22.0, 8, 0.5, ProposalConfig((0.0,), (0.0,)))[0]
+    driven = route_proposals(route, 12.5, 22.0, 8, 0.5, ProposalConfig((0.0,), (0.0,), track=tr))[0]
+    assert np.abs(raw[:, 2]).max() > 1.0  # the geometric path swerves by more than 57 degrees
+    # a car at 12.5 m/s turns at most v / wheelbase * tan(max steer) per second
+    yaw_rate = np.abs(np.diff(np.concatenate([[0.0], driven[:, 2]]))) / 0.5
+    assert yaw_rate.max() <= 12.5 / tr.wheelbase_m * np.tan(tr.max_steer_rad) + 1e-6
+    assert np.abs(driven[:, 2]).max() < 0.6
+    assert abs(driven[-1, 1] - 5.3) < 0.1 and np.allclose(driven[:, 3], raw[:, 3])  # it gets there, same speeds
+    # on a straight route the driven proposal is the route itself
+    line = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
+    a = route_proposals(line, 10.0, 13.9, 8, 0.5, ProposalConfig((-4.0, 0.0, 3.0), (0.0,)))
+    b = route_proposals(line, 10.0, 13.9, 8, 0.5, ProposalConfig((-4.0, 0.0, 3.0), (0.0,), track=tr))
+    assert np.allclose(a, b, atol=1e-6)
 
 
 def test_current_lane_is_traced_and_a_lane_change_is_seen():

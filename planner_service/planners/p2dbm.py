@@ -34,8 +34,8 @@ from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, current_lane, leaves_lane, next_lane_toward,
-                                                      route_proposals, smooth_route)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
+                                                      next_lane_toward, route_proposals, smooth_route)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -54,6 +54,7 @@ class P2DBMConfig:
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
+    track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
@@ -90,7 +91,7 @@ class P2DBMConfig:
 
     @property
     def proposal_config(self) -> ProposalConfig:
-        return ProposalConfig(self.accels_mps2, self.lateral_offsets_m)
+        return ProposalConfig(self.accels_mps2, self.lateral_offsets_m, track=Tracker() if self.track_proposals else None)
 
 
 def _floats(v: Any) -> tuple[float, ...]:
@@ -224,11 +225,11 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
             lane = current_lane(road)
             ahead = max(v0 * T * step_s, 20.0)
             if leaves_lane(route, lane, ahead):
-                keep = ProposalConfig(cfg.keep_lane_accels_mps2, (0.0,))
+                keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
                 nxt = next_lane_toward(route, lane, _lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it
-                    prop.append(route_proposals(nxt, v0, limit, L, step_s, ProposalConfig(cfg.next_lane_accels_mps2, (0.0,))))
+                    prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
         prop = np.concatenate(prop)
         n_prop = len(prop)
         if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose

@@ -10,6 +10,7 @@ with C = len(accels_mps2) * len(lateral_offsets_m), accelerations varying fastes
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,12 @@ class ProposalConfig:
     lateral_offsets_m: tuple[float, ...] = (0.0,)
     lateral_time_s: float = 3.0
     lateral_min_dist_m: float = 10.0
+    track: "Tracker | None" = None
+    """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
+    drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
+    bridge's PID stage steers towards the Target): where the route's lanes connect with a
+    sideways jump, the geometric path swerves by up to 60 degrees in a few metres, which no
+    car follows, and a rollout that replays it misjudges whom the ego meets (ours)."""
 
     def __post_init__(self) -> None:
         if not self.accels_mps2 or not self.lateral_offsets_m:
@@ -40,6 +47,68 @@ class ProposalConfig:
     @property
     def count(self) -> int:
         return len(self.accels_mps2) * len(self.lateral_offsets_m)
+
+
+@dataclass(frozen=True)
+class Tracker:
+    """The bridge's ego and the steering half of its PID stage (bridge/ego.py EgoParams and
+    PIDStage defaults; the planner does not import the bridge): pure pursuit from the rear
+    axle on the point `lookahead_s` ahead on the path (at least `min_lookahead_m` away) plus
+    `heading_gain` x (kp x heading error + kd x its rate), steering rate and angle limited.
+    The speed follows the proposal's profile (the PID stage's acceleration feed-forward)."""
+
+    wheelbase_m: float = 2.8
+    rear_axle_to_centre_m: float = 1.4
+    max_steer_rad: float = 0.6
+    max_steer_rate_radps: float = 1.2
+    lookahead_s: float = 0.5
+    min_lookahead_m: float = 3.0
+    heading_gain: float = 0.2
+    heading_kp: float = 1.0
+    heading_kd: float = 0.1
+
+    def __post_init__(self) -> None:
+        if min(self.wheelbase_m, self.max_steer_rad, self.max_steer_rate_radps, self.lookahead_s) <= 0:
+            raise ValueError("wheelbase_m, max_steer_rad, max_steer_rate_radps and lookahead_s must be positive")
+
+
+def track_path(xy: np.ndarray, heading: np.ndarray, v: np.ndarray, v0: float, dt_s: float, steps: int,
+               tr: Tracker) -> tuple[np.ndarray, np.ndarray]:
+    """Drive the path (fine samples xy [F', 2], heading [F'], speed v [F'] at t = dt_s, 2 dt_s,
+    ...; F' >= steps + lookahead_s / dt_s) from the ego's pose (origin, heading 0, speed v0,
+    wheels straight) -> the driven centre positions [steps, 2] and headings [steps]."""
+    n_la = max(1, int(round(tr.lookahead_s / dt_s)))
+    c_r, wb = tr.rear_axle_to_centre_m, tr.wheelbase_m
+    x = y = yaw = steer = 0.0
+    speed, h_prev = float(v0), None
+    out_xy, out_yaw = np.zeros((steps, 2)), np.zeros(steps)
+    for k in range(steps):
+        i = min(k + n_la - 1, len(xy) - 1)  # the path at t_k + lookahead (index i is time (i + 1) dt)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        dx, dy = xy[i, 0] - x, xy[i, 1] - y
+        lx, ly = cy * dx + sy * dy, -sy * dx + cy * dy
+        dist = math.hypot(lx, ly)
+        cmd = steer
+        if dist > 1e-3:
+            la = max(dist, tr.min_lookahead_m)
+            px, py = lx / dist * la + c_r, ly / dist * la
+            pursuit = math.atan2(2.0 * wb * math.sin(math.atan2(py, px)), math.hypot(px, py))
+            herr = (float(heading[i]) - yaw + math.pi) % (2 * math.pi) - math.pi
+            hd = 0.0 if h_prev is None else (herr - h_prev) / dt_s
+            h_prev = herr
+            cmd = pursuit + tr.heading_gain * (tr.heading_kp * herr + tr.heading_kd * hd)
+        max_d = tr.max_steer_rate_radps * dt_s
+        steer = min(max(cmd, steer - max_d, -tr.max_steer_rad), steer + max_d, tr.max_steer_rad)
+        v_new = float(v[k])
+        v_mid = 0.5 * (speed + v_new)
+        rx, ry = x - c_r * math.cos(yaw), y - c_r * math.sin(yaw)
+        yaw_new = yaw + v_mid / wb * math.tan(steer) * dt_s
+        yaw_mid = 0.5 * (yaw + yaw_new)
+        rx, ry = rx + v_mid * math.cos(yaw_mid) * dt_s, ry + v_mid * math.sin(yaw_mid) * dt_s
+        yaw, speed = yaw_new, v_new
+        x, y = rx + c_r * math.cos(yaw), ry + c_r * math.sin(yaw)
+        out_xy[k], out_yaw[k] = (x, y), yaw
+    return out_xy, out_yaw
 
 
 def _polyline(route_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +177,9 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     s0, d0 = _project(pts, s, np.zeros(2))
     v_max = max(float(speed_limit_mps), float(speed_mps), 1.0)
     sub = int(round(step_s / _FINE_DT_S))
-    t_fine = np.arange(1, steps * sub + 1) * _FINE_DT_S  # [F]
+    n_fine = steps * sub
+    extra = int(round(cfg.track.lookahead_s / _FINE_DT_S)) if cfg.track else 0  # the tracker looks ahead
+    t_fine = np.arange(1, n_fine + extra + 1) * _FINE_DT_S  # [F (+ extra)]
     out = np.zeros((cfg.count, steps, 4))
     lat_dist = max(speed_mps * cfg.lateral_time_s, cfg.lateral_min_dist_m)
     c = 0
@@ -128,6 +199,8 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
             heading = yaw + np.where(moving, np.arctan2(dd, np.maximum(ds, 1e-3)), 0.0)
             last = np.maximum.accumulate(np.where(moving, np.arange(len(ds)), -1))  # stopped: hold
             heading = np.where(last >= 0, heading[np.maximum(last, 0)], 0.0)  # never moved: the ego's own heading
+            if cfg.track is not None:
+                xy, heading = track_path(xy, heading, v, speed_mps, _FINE_DT_S, n_fine, cfg.track)
             pick = np.arange(sub - 1, steps * sub, sub)
             out[c] = np.stack([xy[pick, 0], xy[pick, 1], heading[pick], v[pick]], 1)
             c += 1
