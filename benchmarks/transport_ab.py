@@ -1,17 +1,24 @@
-"""A/B of the planner service's round trip against another source tree, under the same load.
+"""A/B of the planner round trip against another source tree, under the same load.
 
     git worktree add /tmp/old <commit>    (or unpack `git archive <commit>`)
-    python benchmarks/transport_ab.py /tmp/old [--rounds 40]
+    python benchmarks/transport_ab.py /tmp/old [--rounds 40] [--block 50] [--client own|this]
 
-Starts `p2dbm serve --planner bench_echo` from this tree ("new") and from the other tree
-("old"), each in its own process connected to this one over tcp loopback, and calls them in
-alternating blocks of 50 (a 39.5 KB scene of 50 vehicles and 1,000 road points, a new seq every
-call) with this tree's client, so both see the same machine load. Prints p50/p90/p99 in ms;
-the first round is warm-up. Numbers, not assertions.
+Both sides serve `p2dbm serve --planner bench_echo` (the other tree's own service code: its
+benchmarks/bench_transport.py --serve), each in its own process over tcp loopback, and are
+called in alternating blocks of `--block` calls (a 39.5 KB scene of 50 vehicles and 1,000 road
+points, a new seq every call), so both see the same machine load. The first round is warm-up.
+
+--client own (default): each tree also runs its **own client** (RemotePlanner, encode, reply
+decode) in a driver process of its own, started with that tree on PYTHONPATH: the end-to-end
+round trip of `p2dbm bench transport`, old against new.
+--client this: one client of this tree calls both services (the service side alone).
+
+Prints p50/p90/p99 in ms. Numbers, not assertions.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -19,7 +26,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def _scene():
@@ -30,24 +36,96 @@ def _scene():
     return synthetic_scene("bench", seq=1, vehicles=50, road=1000)
 
 
-def main(argv: list[str] | None = None) -> int:
-    import numpy as np
+def _serve_cmd(root: Path, port: int, ns: str, instance: str) -> list[str]:
+    return [sys.executable, str(root / "benchmarks" / "bench_transport.py"), "--serve", "serve",
+            "--planner", "bench_echo", "--namespace", ns, "--connect", f"tcp/127.0.0.1:{port}",
+            "--workers", "1", "--instance", instance]
 
+
+def _env(root: Path) -> dict[str, str]:
+    return dict(os.environ, PYTHONPATH=str(root))
+
+
+def _drive(root: Path) -> int:
+    """A driver process: this tree's client and service; `go N` on stdin -> N timed calls (JSON, s)."""
+    sys.path.insert(0, str(root))
     from bridge.client import Discovery, RemotePlanner
     from planner_service import transport
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("other", type=Path, help="the other source tree (its benchmarks/bench_transport.py serves)")
-    p.add_argument("--rounds", type=int, default=40, help="blocks of 50 calls per side (default 40)")
-    args = p.parse_args(argv)
-    trees = {"old": args.other.resolve(), "new": ROOT}
+    port = transport.free_port()
+    ns = f"ab{port}"
+    session, _ = transport.open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    proc = subprocess.Popen(_serve_cmd(root, port, ns, "x"), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, cwd=root, env=_env(root))
+    discovery = Discovery(session, ns)
+    try:
+        if not discovery.wait_for("bench_echo", 60.0):
+            print(json.dumps({"error": "service did not come up"}), flush=True)
+            return 1
+        rp = RemotePlanner(session, discovery, "bench_echo", ns, timeout_s=5.0)
+        scene = _scene()
+        rp.reset("bench", 0)
+        seq = 0
+        print(json.dumps({"ready": True}), flush=True)
+        for line in sys.stdin:
+            out = []
+            for _ in range(int(line.split()[1])):
+                seq += 1
+                scene.seq = seq
+                t = time.perf_counter()
+                rp.plan(scene)
+                out.append(time.perf_counter() - t)
+            print(json.dumps(out), flush=True)
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        discovery.close()
+        transport.close_session(session)
+    return 0
+
+
+def _report(times: dict[str, list[float]], trees: dict[str, Path]) -> None:
+    import numpy as np
+
+    for name, xs in times.items():
+        a = np.asarray(xs) * 1e3
+        print(f"{name} ({trees[name]}): n={len(a)} p50 {np.percentile(a, 50):.3f} "
+              f"p90 {np.percentile(a, 90):.3f} p99 {np.percentile(a, 99):.3f} ms")
+
+
+def _own_clients(trees: dict[str, Path], rounds: int, block: int) -> dict[str, list[float]]:
+    drivers = {name: subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--drive", str(root)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=root,
+                                      env=_env(root)) for name, root in trees.items()}
+    try:
+        for name, d in drivers.items():
+            msg = json.loads(d.stdout.readline() or '{"error": "driver exited"}')  # type: ignore[union-attr]
+            if "ready" not in msg:
+                raise SystemExit(f"{name}: {msg.get('error')}")
+        times: dict[str, list[float]] = {name: [] for name in trees}
+        for rnd in range(rounds + 1):
+            for name, d in drivers.items():
+                d.stdin.write(f"go {block}\n")  # type: ignore[union-attr]
+                d.stdin.flush()  # type: ignore[union-attr]
+                xs = json.loads(d.stdout.readline())  # type: ignore[union-attr]
+                if rnd > 0:
+                    times[name] += xs
+        return times
+    finally:
+        for d in drivers.values():
+            d.stdin.close()  # type: ignore[union-attr]
+            d.wait(15)
+
+
+def _this_client(trees: dict[str, Path], rounds: int, block: int) -> dict[str, list[float]]:
+    sys.path.insert(0, str(ROOT))
+    from bridge.client import Discovery, RemotePlanner
+    from planner_service import transport
+
     port = transport.free_port()
     session, _ = transport.open_session(listen=[f"tcp/127.0.0.1:{port}"])
-    procs = [subprocess.Popen([sys.executable, str(root / "benchmarks" / "bench_transport.py"), "--serve", "serve",
-                               "--planner", "bench_echo", "--namespace", "ab", "--connect", f"tcp/127.0.0.1:{port}",
-                               "--workers", "1", "--instance", name], stdin=subprocess.DEVNULL,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=root,
-                              env=dict(os.environ, PYTHONPATH=str(root))) for name, root in trees.items()]
+    procs = [subprocess.Popen(_serve_cmd(root, port, "ab", name), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, cwd=root, env=_env(root)) for name, root in trees.items()]
     discovery = Discovery(session, "ab")
     try:
         t0 = time.monotonic()
@@ -64,27 +142,39 @@ def main(argv: list[str] | None = None) -> int:
             planners[name] = rp
         times: dict[str, list[float]] = {name: [] for name in trees}
         seq = 0
-        for rnd in range(args.rounds + 1):
+        for rnd in range(rounds + 1):
             for name, rp in planners.items():
-                for _ in range(50):
+                for _ in range(block):
                     seq += 1
                     scene.seq, scene.run_id = seq, f"bench-{name}"
                     t = time.perf_counter()
                     rp.plan(scene)
                     if rnd > 0:
                         times[name].append(time.perf_counter() - t)
-        for name, xs in times.items():
-            a = np.asarray(xs) * 1e3
-            print(f"{name} ({trees[name]}): n={len(a)} p50 {np.percentile(a, 50):.3f} "
-                  f"p90 {np.percentile(a, 90):.3f} p99 {np.percentile(a, 99):.3f} ms")
+        return times
     finally:
         for proc in procs:
             proc.terminate()
             proc.wait(5)
         discovery.close()
         transport.close_session(session)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("other", type=Path, help="the other source tree (its benchmarks/bench_transport.py serves)")
+    p.add_argument("--rounds", type=int, default=40, help="blocks per side (default 40)")
+    p.add_argument("--block", type=int, default=50, help="calls per block (default 50)")
+    p.add_argument("--client", choices=("own", "this"), default="own",
+                   help="own: each tree's own client in its own process (default); this: this tree's client for both")
+    args = p.parse_args(argv)
+    trees = {"old": args.other.resolve(), "new": ROOT}
+    run = _own_clients if args.client == "own" else _this_client
+    _report(run(trees, args.rounds, args.block), trees)
     return 0
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--drive":
+        sys.exit(_drive(Path(sys.argv[2])))
     sys.exit(main())

@@ -9,8 +9,14 @@ Pipeline of one request (`PlannerService.handle`, pure, no Zenoh):
   5. plan, echo run_id and seq, validate and encode the Target.
 Every failure is an error reply {code, message} (wire.ERROR_CODES), and the service keeps serving.
 
-Zenoh side (`start`/`stop`): the plan queryable's callback only enqueues (zenoh_notes.md 6.3);
-`workers` threads drain the queue; the liveliness token is declared last and withdrawn first.
+Zenoh side (`start`/`stop`): the plan queryable's callback runs on zenoh's receive thread. It
+decodes and validates the scene (a malformed one is answered there), then hands the request to
+one of `workers` threads, which plan and reply (zenoh_notes.md 6.3: never block that thread).
+The one exception is a run whose planner has answered each of its last `INLINE_AFTER` scenes
+within `INLINE_PLAN_MS`: it is planned on the receive thread, without the hand-off to a worker
+(a thread wake-up, the largest cost left between a bare `session.get` and the service's round
+trip). One slower answer sends the run back to the workers. The liveliness token is declared
+last and withdrawn first.
 """
 from __future__ import annotations
 
@@ -29,6 +35,13 @@ from typing import Any
 from planner_service import planners, wire
 from planner_service.planners.base import file_sha256
 
+INLINE_PLAN_MS = 2.0
+"""A planner answer (plan, encode and check of the Target) within this many ms counts as fast."""
+INLINE_AFTER = 32
+"""After this many fast answers in a row, a run's next scenes are planned on zenoh's receive
+thread (see the module docstring); a planner that is slow once in more than this many calls
+(e.g. one that replans every 50th scene) may hold that thread for one plan."""
+
 
 @dataclass
 class _Run:
@@ -37,6 +50,7 @@ class _Run:
     last_seq: int = -1
     last_payload: bytes = b""   # compared only when a seq repeats (a retry or a restart at 0)
     last_reply: tuple[bool, bytes] | None = None
+    fast: int = 0               # answers in a row within INLINE_PLAN_MS
 
 
 class PlannerService:
@@ -78,6 +92,7 @@ class PlannerService:
             "config": cfg, "workers": self.workers, "host": socket.gethostname(), "pid": os.getpid(),
             "started_unix": round(self.started_unix, 3), "runs": len(self._runs),
             "requests": self.counts["requests"], "errors": self.counts["errors"],
+            "answered_inline": self.counts["inline"],
         }
 
     def handle(self, payload: bytes | None, encoding: str = wire.SCENE_ENCODING) -> tuple[bool, bytes]:
@@ -92,33 +107,56 @@ class PlannerService:
         return ok, body
 
     def _handle(self, payload: bytes | None, encoding: str) -> tuple[bool, bytes]:
+        scene = self._decode(payload, encoding)
+        if not isinstance(scene, wire.Scene):
+            return scene
+        return self._answer(scene, payload)  # type: ignore[arg-type]
+
+    @staticmethod
+    def _decode(payload: bytes | None, encoding: str) -> wire.Scene | tuple[bool, bytes]:
+        """The request's Scene, or the error reply to send instead."""
         if encoding != wire.SCENE_ENCODING:
             return False, wire.encode_error("bad_encoding", f"encoding {encoding!r:.80}, expected {wire.SCENE_ENCODING!r}")
         if payload is None:
             return False, wire.encode_error("bad_payload", "empty request")
         try:
-            scene = wire.decode_scene(payload)
+            return wire.decode_scene(payload)
         except wire.WireError as e:
             return False, wire.encode_error(e.code, e.message)
+
+    def _answer(self, scene: wire.Scene, payload: bytes) -> tuple[bool, bytes]:
+        """Steps 3-5 of the pipeline for a decoded scene."""
         try:
             run = self._run_for(scene, payload)
         except Exception as e:
             return False, wire.encode_error("planner_error", f"building planner {self.planner_name!r}: {e}", scene.seq)
         with run.lock:
-            if run.last_seq == scene.seq and run.last_reply is not None and run.last_payload == payload:
-                return run.last_reply
-            reply = self._plan(run.planner, scene)
-            run.last_seq, run.last_payload, run.last_reply = scene.seq, payload, reply
-            return reply
+            return self._answer_locked(run, scene, payload)
 
-    def _run_for(self, scene: wire.Scene, payload: bytes) -> _Run:
-        """The run's planner; a fresh one for a new run_id, or when a run restarts at seq 0."""
+    def _answer_locked(self, run: _Run, scene: wire.Scene, payload: bytes) -> tuple[bool, bytes]:
+        if run.last_seq == scene.seq and run.last_reply is not None and run.last_payload == payload:
+            return run.last_reply
+        t0 = time.perf_counter()
+        reply = self._plan(run.planner, scene)
+        run.fast = run.fast + 1 if (time.perf_counter() - t0) * 1e3 <= INLINE_PLAN_MS else 0
+        run.last_seq, run.last_payload, run.last_reply = scene.seq, payload, reply
+        return reply
+
+    def _existing_run(self, scene: wire.Scene, payload: bytes) -> _Run | None:
+        """The run's planner if it needs no new one (see _run_for), else None."""
         with self._runs_lock:
             run = self._runs.get(scene.run_id)
             restart = scene.seq == 0 and run is not None and (run.last_seq != 0 or run.last_payload != payload)
             if run is not None and not restart:
                 self._runs.move_to_end(scene.run_id)
                 return run
+        return None
+
+    def _run_for(self, scene: wire.Scene, payload: bytes) -> _Run:
+        """The run's planner; a fresh one for a new run_id, or when a run restarts at seq 0."""
+        run = self._existing_run(scene, payload)
+        if run is not None:
+            return run
         planner = planners.make(self.planner_name, **self.kwargs)
         planner.reset(scene.run_id, scene.seed)
         run = _Run(planner)
@@ -189,26 +227,57 @@ class PlannerService:
             print(f"p2dbm serve: info reply failed: {e}", file=sys.stderr)
 
     def _on_plan(self, query: Any) -> None:
+        """zenoh's receive thread: decode, then answer at once (a malformed scene, or a run of a
+        fast planner whose lock is free and nothing is queued) or hand over to a worker."""
         try:
-            self._queue.put_nowait(query)
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            encoding = str(query.encoding) if query.encoding is not None else ""
+            self.counts["requests"] += 1
+            scene = self._decode(payload, encoding)
+            if not isinstance(scene, wire.Scene):
+                self._respond(query, *scene)  # type: ignore[misc]
+                return
+            if self._queue.empty():
+                run = self._existing_run(scene, payload)  # type: ignore[arg-type]
+                if run is not None and run.fast >= INLINE_AFTER and run.lock.acquire(blocking=False):
+                    try:
+                        reply = self._answer_locked(run, scene, payload)  # type: ignore[arg-type]
+                    finally:
+                        run.lock.release()
+                    self.counts["inline"] += 1
+                    self._respond(query, *reply)
+                    return
+            self._queue.put_nowait((query, scene, payload))
         except queue.Full:
+            self._respond(query, False, wire.encode_error("overloaded", f"{self._queue.maxsize} requests queued"))
+        except Exception as e:  # a bug here must still produce a reply
+            self._respond(query, False, wire.encode_error("planner_error", f"internal: {type(e).__name__}: {e}"))
+
+    def _respond(self, query: Any, ok: bool, body: bytes) -> None:
+        """Send the reply and finalize the query (the client stops waiting); count an error."""
+        if not ok:
             self.counts["errors"] += 1
-            query.reply_err(wire.encode_error("overloaded", f"{self._queue.maxsize} requests queued"),
-                            encoding=wire.ERROR_ENCODING)
+        try:
+            with query:
+                if ok:  # express: not held back for batching
+                    query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING, express=True)
+                else:
+                    query.reply_err(body, encoding=wire.ERROR_ENCODING)
+        except Exception as e:  # e.g. the client gave up; keep serving
+            print(f"p2dbm serve: reply failed: {type(e).__name__}: {e}", file=sys.stderr)
 
     def _work(self) -> None:
         while True:
-            query = self._queue.get()
-            if query is None:
+            job = self._queue.get()
+            if job is None:
                 return
-            try:
-                with query:  # finalizes the query: the client stops waiting
-                    payload = query.payload.to_bytes() if query.payload is not None else None
-                    encoding = str(query.encoding) if query.encoding is not None else ""
-                    ok, body = self.handle(payload, encoding)
-                    if ok:  # express: not held back for batching
-                        query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING, express=True)
-                    else:
-                        query.reply_err(body, encoding=wire.ERROR_ENCODING)
-            except Exception as e:  # e.g. the client gave up; keep serving
-                print(f"p2dbm serve: reply failed: {type(e).__name__}: {e}", file=sys.stderr)
+            self._do(job)
+
+    def _do(self, job: tuple[Any, wire.Scene, bytes]) -> None:
+        """One queued request, on a worker thread."""
+        query, scene, payload = job
+        try:
+            ok, body = self._answer(scene, payload)
+        except Exception as e:  # a bug here must still produce a reply
+            ok, body = False, wire.encode_error("planner_error", f"internal: {type(e).__name__}: {e}")
+        self._respond(query, ok, body)

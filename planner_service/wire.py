@@ -193,27 +193,31 @@ def _pack_array(a: np.ndarray) -> dict[str, Any]:
     return {"__nd__": True, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 def _to_wire(obj: Any) -> dict[str, Any]:
+    names = _FIELD_NAMES.get(type(obj))
+    if names is None:
+        names = _FIELD_NAMES[type(obj)] = tuple(f.name for f in dataclasses.fields(obj))
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        out[f.name] = _pack_array(v) if isinstance(v, np.ndarray) else v
+    d = obj.__dict__
+    for name in names:
+        v = d[name]
+        out[name] = _pack_array(v) if isinstance(v, np.ndarray) else v
     return out
 
 
 def encode_scene(scene: Scene) -> bytes:
-    import msgpack
-
-    return msgpack.packb({"schema": SCENE_SCHEMA, **_to_wire(scene)}, use_bin_type=True)
+    return _packb({"schema": SCENE_SCHEMA, **_to_wire(scene)})
 
 
 def encode_target(target: Target) -> bytes:
-    import msgpack
-
-    return msgpack.packb({"schema": TARGET_SCHEMA, **_to_wire(target)}, use_bin_type=True)
+    return _packb({"schema": TARGET_SCHEMA, **_to_wire(target)})
 
 
 _ALLOWED_DTYPES = {"<f4", "<f8", "|b1", "<i4", "<i8"}
+_DTYPES = {s: np.dtype(s) for s in _ALLOWED_DTYPES}
 _SCENE_FLOAT_BLOCKS = tuple(BLOCKS) + ("goal",)
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 
@@ -221,26 +225,80 @@ MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_NDIM = 4
 
 
-def _unpack_array(name: str, v: Any, max_elems: int = 1 << 20) -> np.ndarray:
+def _check_array(name: str, v: Any, max_elems: int) -> tuple[np.dtype, list[int], bytes, int]:
+    """(dtype, shape, data, elements) of a {__nd__, dtype, shape, data} map, checked in this
+    order (the first failure is the error): the map (bad_field), the dtype (bad_dtype), the
+    shape (bad_shape), the data's type (bad_field), the element count (too_large), the data's
+    length (bad_shape)."""
     if not isinstance(v, dict) or v.get("__nd__") is not True:
         raise WireError("bad_field", f"{name}: expected an array {{dtype, shape, data}}")
-    dtype, shape, data = v.get("dtype"), v.get("shape"), v.get("data")
-    if not isinstance(dtype, str) or dtype not in _ALLOWED_DTYPES:
-        raise WireError("bad_dtype", f"{name}: dtype {dtype!r:.40} not allowed")
-    if (
-        not isinstance(shape, list) or len(shape) > MAX_NDIM
-        or not all(type(s) is int and 0 <= s <= max_elems for s in shape)
-    ):
+    dtype = v.get("dtype")
+    dt = _DTYPES.get(dtype) if type(dtype) is str else None  # noqa: E721 (str subclasses: the slow path)
+    if dt is None:
+        if not isinstance(dtype, str) or dtype not in _ALLOWED_DTYPES:
+            raise WireError("bad_dtype", f"{name}: dtype {dtype!r:.40} not allowed")
+        dt = np.dtype(dtype)
+    shape = v.get("shape")
+    if not isinstance(shape, list) or len(shape) > MAX_NDIM:
         raise WireError("bad_shape", f"{name}: shape {shape!r:.60} invalid")
+    n = 1
+    for s in shape:
+        if type(s) is not int or not 0 <= s <= max_elems:  # noqa: E721 (bool is not a size)
+            raise WireError("bad_shape", f"{name}: shape {shape!r:.60} invalid")
+        n *= s
+    data = v.get("data")
     if not isinstance(data, (bytes, bytearray)):
         raise WireError("bad_field", f"{name}: data must be bytes")
-    n = math.prod(shape)
     if n > max_elems:
         raise WireError("too_large", f"{name}: {n} elements > cap {max_elems}")
-    dt = np.dtype(dtype)
     if len(data) != n * dt.itemsize:
         raise WireError("bad_shape", f"{name}: {len(data)} bytes do not match shape {shape} of {dtype}")
+    return dt, shape, data, n
+
+
+def _unpack_array(name: str, v: Any, max_elems: int = 1 << 20) -> np.ndarray:
+    """The array of a {__nd__, dtype, shape, data} map (see _check_array), a writable copy."""
+    dt, shape, data, _ = _check_array(name, v, max_elems)
     return np.frombuffer(data, dt).reshape(shape).copy()
+
+
+_F32 = np.dtype(np.float32)
+_BOOL = np.dtype(bool)
+_I32 = np.dtype(np.int32)
+_PAD = bytes(8)
+
+
+def _materialize(checked: list[tuple[str, np.dtype, list[int], bytes, int]], kw: dict[str, Any]) -> bool:
+    """The checked arrays as writable arrays over **one** fresh buffer (one copy of the message's
+    bytes instead of one per array), float32 arrays first and back to back, so that one
+    isfinite over that run stands for all of them. Each array starts at a multiple of its
+    item size. Returns whether every float32 array is finite."""
+    order = sorted(checked, key=lambda c: c[1] is not _F32)  # stable: float32 first
+    parts: list[bytes] = []
+    offsets: list[int] = []
+    off = n_f32 = 0
+    for _, dt, _, data, n in order:
+        pad = -off % dt.itemsize
+        if pad:
+            parts.append(_PAD[:pad])
+            off += pad
+        offsets.append(off)
+        parts.append(data)
+        off += len(data)
+        if dt is _F32:
+            n_f32 += n
+    buf = bytearray().join(parts)
+    frombuffer = np.frombuffer
+    for (name, dt, shape, _, n), o in zip(order, offsets):
+        a = frombuffer(buf, dt, n, o)
+        kw[name] = a if len(shape) == 1 else a.reshape(shape)
+    return bool(np.isfinite(frombuffer(buf, _F32, n_f32)).all()) if n_f32 else True
+
+
+def _packb(obj: Any) -> bytes:
+    import msgpack
+
+    return msgpack.packb(obj, use_bin_type=True)
 
 
 def _unpack(data: bytes, schema: str) -> dict[str, Any]:
@@ -285,38 +343,96 @@ def _check_scalar(name: str, v: Any, kind: type) -> Any:
 
 
 _KINDS = {"str": str, "int": int, "float": float}
+_ARRAY = None  # the kind of an array field in the decode plans below
+
+
+def _decode_plan(cls: type) -> tuple[tuple[dataclasses.Field, Any], ...]:
+    """(field, kind) per field of a wire dataclass: kind is str, int, float or _ARRAY."""
+    return tuple((f, _KINDS.get(f.type)) for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+
+_MISSING = object()
+
+
+def _decode_fields(msg: dict[str, Any], plan: tuple[tuple[dataclasses.Field, Any], ...], where: str,
+                   max_elems: int, checked: list | None = None) -> dict[str, Any]:
+    """The dataclass keywords of a decoded message: every field checked (see _check_scalar and
+    _check_array), in field order; the common cases (exact types, in range) take the short
+    path. With `checked`, array fields are only checked and appended there as
+    (name, dtype, shape, data, elements), for _materialize; else they are copied at once."""
+    kw: dict[str, Any] = {}
+    get = msg.get
+    for f, kind in plan:
+        name = f.name
+        v = get(name, _MISSING)
+        if v is _MISSING:
+            v = _field_value(msg, f, where)  # the default, or missing_field
+            if isinstance(v, np.ndarray):
+                kw[name] = v
+                continue
+        t = type(v)
+        if kind is _ARRAY:
+            if checked is None:
+                kw[name] = _unpack_array(name, v, max_elems)
+            else:
+                checked.append((name, *_check_array(name, v, max_elems)))
+        elif t is kind and (t is not float or math.isfinite(v)) and (
+                t is not int or -(2**62) <= v <= 2**62) and (t is not str or len(v) <= 256):
+            kw[name] = v
+        else:
+            kw[name] = _check_scalar(name, v, kind)
+    return kw
+
+
+_SCENE_PLAN = _decode_plan(Scene)
+_TARGET_PLAN = _decode_plan(Target)
 
 
 def decode_scene(data: bytes, caps: Caps = CAPS) -> Scene:
-    """Decode and validate a Scene; raises WireError with a stable code on any violation."""
+    """Decode and validate a Scene; raises WireError with a stable code on any violation.
+
+    Its arrays are writable and share one buffer, a copy of the message's bytes."""
     msg = _unpack(data, SCENE_SCHEMA)
-    kw: dict[str, Any] = {}
-    for f in dataclasses.fields(Scene):
-        v = _field_value(msg, f, "scene")
-        kw[f.name] = _check_scalar(f.name, v, _KINDS[f.type]) if f.type in _KINDS else _unpack_array(f.name, v)
+    checked: list = []
+    kw = _decode_fields(msg, _SCENE_PLAN, "scene", 1 << 20, checked)
+    f32_finite = _materialize(checked, kw)
     s = Scene(**kw)
-    validate_scene(s, caps)
+    _validate_scene(s, caps, f32_finite)
     return s
+
+
+_BLOCK_CHECKS = tuple((block, block + "_mask", len(cols), cap_name) for block, (cols, cap_name) in BLOCKS.items())
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    return bool(np.isfinite(a).all())
 
 
 def validate_scene(s: Scene, caps: Caps = CAPS) -> None:
     """Shapes, dtypes, caps and finiteness of every array of a Scene."""
-    for block, (cols, cap_name) in BLOCKS.items():
-        a, m = getattr(s, block), getattr(s, block + "_mask")
+    _validate_scene(s, caps, False)
+
+
+def _validate_scene(s: Scene, caps: Caps, f32_finite: bool) -> None:
+    """validate_scene; f32_finite: every float32 array of `s` is known to be finite (checked at once)."""
+    d = s.__dict__
+    for block, mask, ncols, cap_name in _BLOCK_CHECKS:
+        a, m = d[block], d[mask]
         cap = getattr(caps, cap_name)
-        if a.ndim != 2 or a.shape[1] != len(cols) or a.dtype != np.float32:
-            raise WireError("bad_shape", f"{block}: expected float32 [N<={cap}, {len(cols)}], got {a.dtype} {list(a.shape)}")
-        if a.shape[0] > cap:
-            raise WireError("too_large", f"{block}: {a.shape[0]} rows > cap {cap}")
-        if m.dtype != bool or m.shape != (a.shape[0],):
-            raise WireError("bad_shape", f"{block}_mask: expected bool [{a.shape[0]}], got {m.dtype} {list(m.shape)}")
-        if not np.isfinite(a).all():
+        shape = a.shape
+        if len(shape) != 2 or shape[1] != ncols or a.dtype != _F32:
+            raise WireError("bad_shape", f"{block}: expected float32 [N<={cap}, {ncols}], got {a.dtype} {list(a.shape)}")
+        if shape[0] > cap:
+            raise WireError("too_large", f"{block}: {shape[0]} rows > cap {cap}")
+        if m.dtype != _BOOL or m.shape != (shape[0],):
+            raise WireError("bad_shape", f"{block}_mask: expected bool [{shape[0]}], got {m.dtype} {list(m.shape)}")
+        if not f32_finite and not _all_finite(a):
             raise WireError("not_finite", f"{block}: NaN or inf values")
-    if s.vehicle_ids.dtype != np.int32 or s.vehicle_ids.shape != (s.vehicles.shape[0],):
+    if s.vehicle_ids.dtype != _I32 or s.vehicle_ids.shape != (s.vehicles.shape[0],):
         raise WireError("bad_shape", "vehicle_ids: expected int32 [Nv]")
     for name, n in (("goal", 3), ("ego_world", 4)):
-        a = getattr(s, name)
-        if a.shape != (n,) or a.dtype.kind != "f" or not np.isfinite(a).all():
+        a = d[name]
+        if a.shape != (n,) or a.dtype.kind != "f" or not (f32_finite and a.dtype == _F32 or _all_finite(a)):
             raise WireError("bad_shape", f"{name}: expected {n} finite floats")
     if s.vehicles.shape[0] == 0 or not s.vehicles_mask[0]:
         raise WireError("no_ego", "vehicles row 0 must be the (valid) ego")
@@ -328,16 +444,7 @@ def validate_scene(s: Scene, caps: Caps = CAPS) -> None:
 
 def decode_target(data: bytes) -> Target:
     msg = _unpack(data, TARGET_SCHEMA)
-    kw: dict[str, Any] = {}
-    for f in dataclasses.fields(Target):
-        v = _field_value(msg, f, "target")
-        if isinstance(v, np.ndarray):
-            kw[f.name] = v
-        elif f.type in _KINDS:
-            kw[f.name] = _check_scalar(f.name, v, _KINDS[f.type])
-        else:
-            kw[f.name] = _unpack_array(f.name, v, max_elems=4096)
-    t = Target(**kw)
+    t = Target(**_decode_fields(msg, _TARGET_PLAN, "target", 4096))
     validate_target(t)
     return t
 
@@ -349,7 +456,7 @@ def validate_target(t: Target) -> None:
         if not isinstance(a, np.ndarray) or a.dtype.kind != "f" or a.ndim != ndim or (width and a.shape[1] != width):
             want = "[K]" if ndim == 1 else "[T, 4]"
             raise WireError("bad_shape", f"target.{name}: expected float {want}")
-        if not np.isfinite(a).all():
+        if not _all_finite(a):
             raise WireError("not_finite", f"target.{name}: NaN or inf")
     for name in ("x_m", "y_m", "yaw_rad", "speed_mps", "compute_ms"):
         if not math.isfinite(getattr(t, name)):
