@@ -62,12 +62,17 @@ class EpisodeConfig:
     """Tick on the wall clock; the planner plans as fast as it can (bridge/realtime.py)."""
     realtime_wait_s: float = 0.1
     """realtime: how long a tick waits for the answer to its own scene (at most 0.8 of a tick)."""
+    latency_ticks: int = 0
+    """Lockstep with an emulated planner latency (bridge/realtime.py LatencyDrives): the answer
+    to the scene of tick t is first applied at tick t + latency_ticks; 0 = off."""
 
     def __post_init__(self) -> None:
         if not 0 < self.dt_s <= 0.5:
             raise ValueError("dt_s must be in (0, 0.5]")
         if self.seed < 0:
             raise ValueError("seed must be >= 0")
+        if self.latency_ticks < 0 or (self.latency_ticks and self.realtime):
+            raise ValueError("latency_ticks must be >= 0, and 0 with realtime")
 
 
 @dataclass(frozen=True)
@@ -130,6 +135,10 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
             from bridge.realtime import RealtimeDrives  # noqa: PLC0415
 
             driver = RealtimeDrives(planner, cfg.planner, cfg.ego, cfg.dt_s, min(cfg.realtime_wait_s, 0.8 * cfg.dt_s))
+        elif cfg.latency_ticks:
+            from bridge.realtime import LatencyDrives  # noqa: PLC0415
+
+            driver = LatencyDrives(planner, cfg.planner, cfg.ego, cfg.latency_ticks)
         else:
             driver = _PlannerDrives(planner, cfg.planner, cfg.ego)
         try:
@@ -317,7 +326,8 @@ class _Episode:
 
 def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_info: dict) -> dict[str, Any]:
     """The `config` section of episode.json: everything that decided the episode."""
-    episode = {k: v for k, v in asdict(cfg).items() if k != "ego" and (cfg.realtime or not k.startswith("realtime"))}
+    episode = {k: v for k, v in asdict(cfg).items() if k != "ego" and (cfg.realtime or not k.startswith("realtime"))
+               and (k != "latency_ticks" or cfg.latency_ticks)}
     return {"episode": episode, "ego": asdict(cfg.ego),
             "rules": asdict(rules), "planner": planner_info,
             "scenario": {"name": scen.name, "ego_route": list(scen.ego_route), "goal_xy_m": list(scen.goal_xy_m),

@@ -37,11 +37,13 @@ def test_held_plan_is_re_expressed_in_the_current_ego_frame():
 
 
 def test_held_plan_turns_with_the_ego():
-    """The ego turned by 90 degrees since planning: a point ahead of the old heading is now on its right."""
+    """The ego turned by 90 degrees since planning (without moving): a point ahead of the old
+    heading is now on its right. It has not moved along the held waypoint's path, so the
+    waypoint is still 0.5 s ahead of it: exactly the held waypoint."""
     planned = _at(None, 0, 0.0, 0.0, 0.0)
     t = Target(planned.run_id, 0, 5.0, 0.0, 0.0, 10.0)  # no plan: the waypoint is held
     now = _at(None, 1, 0.0, 0.0, math.pi / 2)
-    h = held_target(t, planned, now, lookahead_s=0.5 - now.dt_s)  # exactly the held waypoint
+    h = held_target(t, planned, now)
     assert h.x_m == pytest.approx(0.0, abs=1e-6) and h.y_m == pytest.approx(-5.0, abs=1e-6)
 
 
