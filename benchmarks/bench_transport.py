@@ -9,7 +9,9 @@ Scene: 50 vehicles, 1000 road points (tests/synthetic.py). Prints p50/p99 of
   bare get + decode           the same queryable decoding and validating the scene first
   round trip, echo planner    RemotePlanner.plan end to end (encode, query, service decode and
                               validation, a planner that answers at once, reply, decode) to a
-                              `p2dbm serve` in another process over tcp loopback
+                              `p2dbm serve` in another process over tcp loopback; the service's
+                              counts follow (how many it answered on zenoh's receive thread,
+                              without a worker hand-off: all but the first 32 of a fast planner)
   autopilot in-process        planners.make("autopilot").plan(scene)
   autopilot over Zenoh        the same planner behind the service, and the ratio remote/in-process
 Target: round trip p99 <= 1 ms. Numbers depend on the machine's load; rerun to compare.
@@ -113,8 +115,10 @@ def _bare_times(n: int, warmup: int, payload: bytes, decode: bool) -> list[float
         session.close()
 
 
-def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene) -> list[float]:
-    from bridge.client import Discovery, RemotePlanner
+def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene, info: dict | None = None) -> list[float]:
+    """RemotePlanner.plan times to a fresh `p2dbm serve --planner planner`; `info` gets the
+    service's counts afterwards (requests, errors, answered_inline)."""
+    from bridge.client import Discovery, RemotePlanner, query_info
     from planner_service import transport
 
     port = transport.free_port()
@@ -134,7 +138,11 @@ def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene) -> list[
             scene.seq = i + 1  # a new tick each time: no reply cache
             remote.plan(scene)
 
-        return _time(call, n, warmup)
+        times = _time(call, n, warmup)
+        got = query_info(session, ns, planner, remote._current or "", timeout_s=2.0) or {}
+        if info is not None:
+            info.update({k: got.get(k) for k in ("requests", "errors", "answered_inline")})
+        return times
     finally:
         proc.terminate()
         proc.wait(5)
@@ -151,6 +159,8 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
                                             plan=wire.np.zeros((8, 4), wire.np.float32)))
     autopilot = planners.make("autopilot")
     autopilot.reset("bench", 0)
+    echo_info: dict = {}
+    autopilot_info: dict = {}
     res = {
         "scene_bytes": len(payload), "n": n,
         "encode_scene": _pcts(_time(lambda i: wire.encode_scene(scene), n, warmup)),
@@ -158,9 +168,10 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
         "decode_target": _pcts(_time(lambda i: wire.decode_target(target), n, warmup)),
         "bare_get": _pcts(_bare_times(n, warmup, payload, decode=False)),
         "bare_get_decode": _pcts(_bare_times(n, warmup, payload, decode=True)),
-        "round_trip_echo": _pcts(_remote_times("bench_echo", n, warmup, scene)),
+        "round_trip_echo": _pcts(_remote_times("bench_echo", n, warmup, scene, echo_info)),
         "autopilot_inproc": _pcts(_time(lambda i: autopilot.plan(scene), n, warmup)),
-        "autopilot_zenoh": _pcts(_remote_times("autopilot", n, warmup, scene)),
+        "autopilot_zenoh": _pcts(_remote_times("autopilot", n, warmup, scene, autopilot_info)),
+        "service_echo": echo_info, "service_autopilot": autopilot_info,
     }
     res["ratio_zenoh_vs_inproc_p50"] = round(res["autopilot_zenoh"]["p50_ms"] / res["autopilot_inproc"]["p50_ms"], 3)
     res["ratio_zenoh_vs_inproc_p99"] = round(res["autopilot_zenoh"]["p99_ms"] / res["autopilot_inproc"]["p99_ms"], 3)
@@ -175,6 +186,10 @@ def report(res: dict) -> str:
         lines.append(f"  {k:<18} p50 {res[k]['p50_ms']:8.3f}   p99 {res[k]['p99_ms']:8.3f}")
     lines.append(f"  autopilot over Zenoh / in-process: p50 x{res['ratio_zenoh_vs_inproc_p50']}, "
                  f"p99 x{res['ratio_zenoh_vs_inproc_p99']}")
+    for k in ("service_echo", "service_autopilot"):
+        i = res[k]
+        lines.append(f"  {k}: {i.get('requests')} requests, {i.get('errors')} errors, "
+                     f"{i.get('answered_inline')} answered on zenoh's receive thread (no worker hand-off)")
     lines.append(f"  round trip p99 <= 1 ms: {'yes' if res['target_round_trip_p99_le_1ms'] else 'NO'}")
     return "\n".join(lines)
 
