@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,7 @@ from planner_service.data.store import Store, ensure_store
 from planner_service.model import checkpoint
 from planner_service.model.config import FeatureConfig, ModelConfig, Preset, TrainConfig, from_dict
 from planner_service.model.features import to_tensors
-from planner_service.model.loss import METRICS, loss, metric_sums
+from planner_service.model.loss import METRICS, group_counts, loss, metric_sums
 from planner_service.model.network import P2DBM, count_parameters, decay_groups
 
 EVAL_SAMPLES = 8  # cvae: latents drawn from the prior for the K = 8 metrics
@@ -47,10 +49,89 @@ def epoch_batches(order: np.ndarray, n_veh: np.ndarray, batch_size: int, rng: np
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
-def forward_loss(model: P2DBM, batch: dict, kl_weight: float):
+def forward_loss(model: P2DBM, batch: dict, kl_weight: float, counts: tuple[float, float] | None = None):
     fut = (batch["fut"], batch["fut_mask"])
     pred = model(batch, future=fut if model.cfg.variant == "cvae" else None)
-    return pred, loss(pred, batch["fut"], batch["fut_mask"], batch["veh_mask"], kl_weight)
+    return pred, loss(pred, batch["fut"], batch["fut_mask"], batch["veh_mask"], kl_weight, counts)
+
+
+def draws_random(model: P2DBM) -> bool:
+    """Whether a training pass draws random numbers (dropout, the CVAE's latent sample): its
+    chunks then run one after the other, so the draws keep their order (a resumed run repeats)."""
+    return model.cfg.variant == "cvae" or any(isinstance(m, torch.nn.Dropout) and m.p > 0 for m in model.modules())
+
+
+def batch_grads(model: P2DBM, raw: dict, kl_weight: float, chunks: int = 1, threads: int = 1,
+                trim: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
+    """Forward and backward of one training batch (numpy arrays, `Store.batch`): sets every
+    parameter's .grad to the batch's gradient and returns (loss, its parts).
+
+    chunks = 1: the batch as one pass, trimmed to its longest block (`to_tensors`). chunks > 1:
+    the samples sorted by road point count (then vehicle count) and cut into `chunks` pieces, each trimmed to its own
+    longest block (less padding) and averaged over the whole batch's counts (`group_counts`),
+    so the chunks' losses and gradients sum to the batch's (the same up to float rounding).
+    threads > 1 runs the chunks on that many Python threads, every torch op on one thread
+    (small ops scale better across chunks than within an op); models that draw random numbers
+    (`draws_random`) run their chunks in order. trim=False: no trimming (the padded baseline
+    of benchmarks/bench_train.py)."""
+    conv = to_tensors if trim else (lambda r: {k: torch.as_tensor(v) for k, v in r.items()})
+    n = len(raw["veh_mask"])
+    chunks = max(1, min(chunks, n))
+    if chunks == 1:
+        b = conv(raw)
+        _, (l, parts) = forward_loss(model, b, kl_weight)
+        _check(l, parts)
+        l.backward()
+        return l.detach(), parts
+    counts = group_counts(torch.as_tensor(raw["fut_mask"]), torch.as_tensor(raw["veh_mask"]))
+    # batches already hold scenes of similar vehicle counts (`epoch_batches`); their road
+    # point counts vary more (the longest pads every scene): chunks by road points
+    order = np.lexsort((raw["veh_mask"].sum(1), raw["road_mask"].sum(1)))
+    pieces = [{k: v[idx] for k, v in raw.items()} for idx in np.array_split(order, chunks)]
+    params = [p for p in model.parameters() if p.requires_grad]
+
+    def one(piece: dict, set_threads: bool = False):
+        if set_threads:
+            torch.set_num_threads(1)  # this worker's ops on one thread (the setting is per thread)
+        _, (l, parts) = forward_loss(model, conv(piece), kl_weight, counts)
+        if not torch.isfinite(l):
+            return l.detach(), parts, None
+        return l.detach(), parts, torch.autograd.grad(l, params, allow_unused=True)
+
+    if threads > 1 and not draws_random(model):
+        prev = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            results = [j.result() for j in [_pool(threads).submit(one, pc, True) for pc in pieces]]
+        finally:
+            torch.set_num_threads(prev)
+    else:
+        results = [one(pc) for pc in pieces]
+    total = sum(r[0] for r in results)
+    parts = {k: sum(r[1][k] for r in results) for k in results[0][1]}
+    _check(total, parts)
+    for i, p in enumerate(params):  # summed in chunk order: the same result on any thread count
+        g = [r[2][i] for r in results if r[2][i] is not None]
+        p.grad = _sum(g) if g else None
+    return total, parts
+
+
+def _sum(gs: list[torch.Tensor]) -> torch.Tensor:
+    out = gs[0]
+    for g in gs[1:]:
+        out = out + g
+    return out
+
+
+def _check(l: torch.Tensor, parts: dict) -> None:
+    if not torch.isfinite(l):
+        raise FloatingPointError(f"non-finite loss: {parts}")
+
+
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """One pool per thread count, made at the first threaded batch."""
+    return ThreadPoolExecutor(threads, thread_name_prefix="p2dbm-train")
 
 
 @torch.no_grad()
@@ -166,15 +247,17 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
           extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
           init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True,
-          new_data: bool = False) -> dict[str, Any]:
+          new_data: bool = False, chunks: int = 1, threads: int = 1) -> dict[str, Any]:
     """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
     (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
     and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
     shuffles and schedule: the curve continues as if never interrupted); `init` starts a new
     run from another checkpoint's weights; `new_data=True` lets a resumed run go on with
     other data (e.g. a collection regenerated in a new session). `stop_after_steps` ends this
-    call after that many steps without a final save (an interruption, for tests). Returns the
-    final meta."""
+    call after that many steps without a final save (an interruption, for tests). `chunks`,
+    `threads`: each batch in that many pieces of similar scene size on that many Python threads
+    (`batch_grads`; the same gradient up to float rounding, so not a setting of the run: a
+    resumed run may use others). Returns the final meta."""
     tc = preset.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
@@ -192,6 +275,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     out = Path(out)
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
     meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc), "bucket": bucket,
+            "chunks": chunks, "chunk_threads": threads,
             "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir),
                      "fingerprint": data_fingerprint(data_dir), "store": str(store_dir or ""),
                      "train_samples": n_train, "val_samples": len(va), "max_samples": max_samples},
@@ -244,12 +328,11 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         for idx in bar:
             if stop_after_steps is not None and done_this_call >= stop_after_steps:
                 return meta
-            b = to_tensors(tr.batch(idx))
-            _, (l, parts) = forward_loss(model, b, tc.kl_weight)
-            if not torch.isfinite(l):
-                raise FloatingPointError(f"non-finite loss at epoch {epoch}: {parts}")
             opt.zero_grad(set_to_none=True)
-            l.backward()
+            try:
+                l, _ = batch_grads(model, tr.batch(idx), tc.kl_weight, chunks, threads)
+            except FloatingPointError as e:
+                raise FloatingPointError(f"at epoch {epoch}: {e}") from None
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
             sched.step()

@@ -130,16 +130,19 @@ def _tiny_preset(epochs: int):
                   FeatureConfig())
 
 
-def test_resumed_training_continues_the_same_curve(tmp_path):
+@pytest.mark.parametrize("chunks,threads", [(1, 1), (2, 2)])
+def test_resumed_training_continues_the_same_curve(tmp_path, chunks, threads):
     """One run of 3 epochs (7 steps each) vs the same run killed in epoch 2, 3 steps after its
     step-10 save, and resumed: the same per-epoch losses and metrics, the same final weights.
-    A resume that skipped or repeated a batch, or lost the optimiser or schedule, differs."""
+    A resume that skipped or repeated a batch, or lost the optimiser or schedule, differs.
+    Also with each batch in 2 chunks on 2 threads (`p2dbm train --threads 2`'s default)."""
     import csv
 
     from planner_service.train import train
 
     data = write_collection(tmp_path / "c", range(0, 3), range(50, 52), n_scenes=10)
-    kw = dict(progress=False, val_batches=2, save_every=5, store_dir=tmp_path / "store")
+    kw = dict(progress=False, val_batches=2, save_every=5, store_dir=tmp_path / "store", chunks=chunks,
+              threads=threads)
     whole, parts = tmp_path / "whole.pt", tmp_path / "parts.pt"
     train(data, whole, _tiny_preset(3), "tiny", **kw)
     train(data, parts, _tiny_preset(3), "tiny", stop_after_steps=13, **kw)

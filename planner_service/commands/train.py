@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument("--chunks", type=int, default=0,
+                   help="cut each batch into N pieces of similar scene size, run on --threads Python threads of "
+                        "one torch thread each (same gradient up to rounding; default 0: as many as --threads)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -84,6 +87,8 @@ def main(args: argparse.Namespace) -> int:
             data, out, max_samples = args.data, args.out, args.max_samples
         if args.save_every < 0:
             raise UserError("--save-every must be >= 0 (0: only at epoch ends)")
+        if args.chunks < 0:
+            raise UserError("--chunks must be >= 0 (0: as many as --threads)")
     except (ValueError, CheckpointError) as e:
         raise UserError(str(e)) from None
     t0 = time.time()
@@ -91,6 +96,7 @@ def main(args: argparse.Namespace) -> int:
         meta = train(data, out, p, preset_name, max_samples=max_samples, store_dir=args.store,
                      progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
                      save_every=args.save_every, init=args.init, bucket=not args.no_bucket, new_data=args.new_data,
+                     chunks=args.chunks or max(args.threads, 1), threads=max(args.threads, 1),
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
     except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None

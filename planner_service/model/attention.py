@@ -69,6 +69,13 @@ class RelPoseCrossAttention(nn.Module):
     (head-major, cacheable for static tokens); `forward` attends through `Slots`.
     """
 
+    train_path = "split"
+    """How the K > 1 (decoder) attention gathers its slots under autograd, i.e. in training;
+    both give the same values. "gather": as in inference (no grad), every slot's keys and
+    values in one `index_select` into [BA, H, M, 2 Dh] (its backward zero-fills and copies
+    both halves of that large tensor); "split": keys and values from two banks, so the
+    backward scatters into the small banks (~1.4x faster training steps)."""
+
     def __init__(self, dim: int, heads: int, rel_w2: nn.Linear, dropout: float):
         super().__init__()
         self.heads, self.dh = heads, dim // heads
@@ -112,12 +119,19 @@ class RelPoseCrossAttention(nn.Module):
         q, qf = qq[..., :dh], qq[..., dh:]
         if K == 1:  # one query per agent: scores against every token, no per-pair gather of keys
             return x + self.drop(F.linear(self._dense(q, qf, veh_kv, ctx_kv, slots, bias), w_out, b_out)).view(B, A, 1, D)
+        path = self.train_path if torch.is_grad_enabled() and (qq.requires_grad or ctx_kv.requires_grad) else "gather"
         bank = torch.cat([veh_kv.reshape(BA, -1), ctx_kv.reshape(-1, ctx_kv.shape[-1])])  # [N, 2D]
-        g = bank.view(-1, 2 * dh).index_select(0, slots.rows).view(BA, H, M, 2 * dh)  # [BA, H, M, 2 Dh]
-        s = torch.matmul(q, g[..., :dh].transpose(-1, -2)).view(BA, H * K, M)  # [BA, H*K, M]
+        if path == "split":  # keys and values gathered from two banks: the backward scatters into
+            kv = bank.view(-1, H, 2, dh)  # the small banks, not into both halves of one large gather
+            gk = kv[:, :, 0].reshape(-1, dh).index_select(0, slots.rows).view(BA, H, M, dh)
+            gv = kv[:, :, 1].reshape(-1, dh).index_select(0, slots.rows).view(BA, H, M, dh)
+        else:
+            g = bank.view(-1, 2 * dh).index_select(0, slots.rows).view(BA, H, M, 2 * dh)  # [BA, H, M, 2 Dh]
+            gk, gv = g[..., :dh], g[..., dh:]
+        s = torch.matmul(q, gk.transpose(-1, -2)).view(BA, H * K, M)  # [BA, H*K, M]
         s = s.baddbmm_(qf.reshape(BA, H * K, -1), slots.hp.transpose(-1, -2)).add_(bias)
         a = self.drop(s.softmax(-1))
-        o = torch.matmul(a.view(BA, H, K, M), g[..., dh:])  # [BA, H, K, Dh]
+        o = torch.matmul(a.view(BA, H, K, M), gv)  # [BA, H, K, Dh]
         ah = torch.bmm(a, slots.hp).view(BA, H, K, -1)  # [BA, H, K, h]: one h-wide sum per pair and head
         o = torch.cat([o, ah], -1).transpose(1, 2).reshape(B, A, K, -1)  # [B, A, K, H*(Dh+h)]
         return x + self.drop(F.linear(o, w_out, b_out))

@@ -12,13 +12,22 @@ import torch
 from planner_service.model.network import Prediction
 
 
-def _split_mean(per_agent: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def group_counts(fut_mask: torch.Tensor, veh_mask: torch.Tensor) -> tuple[float, float]:
+    """(valid egos, valid others) of a batch: the denominators of `_split_mean`. A batch cut
+    into chunks passes the whole batch's counts to `loss(..., counts=)` of every chunk, so the
+    chunks' losses (and gradients) sum to the whole batch's."""
+    valid = veh_mask & fut_mask.any(-1)
+    return float(valid[:, :1].sum()), float(valid[:, 1:].sum())
+
+
+def _split_mean(per_agent: torch.Tensor, valid: torch.Tensor, counts: tuple[float, float] | None = None) -> torch.Tensor:
     """0.5 * mean over valid egos + 0.5 * mean over valid others; an empty group adds 0
-    (the reference's plain mean gives NaN with no other vehicles: reference 8, bug 5)."""
+    (the reference's plain mean gives NaN with no other vehicles: reference 8, bug 5).
+    counts: the (egos, others) to divide by (default: this batch's; see `group_counts`)."""
     v = valid.to(per_agent.dtype)
     total = per_agent.new_zeros(())
-    for sl in (slice(0, 1), slice(1, None)):
-        n = v[:, sl].sum()
+    for g, sl in enumerate((slice(0, 1), slice(1, None))):
+        n = v[:, sl].sum() if counts is None else per_agent.new_tensor(counts[g])
         total = total + 0.5 * (per_agent[:, sl] * v[:, sl]).sum() / n.clamp(min=1.0)
     return total
 
@@ -33,7 +42,9 @@ def winners(mean: torch.Tensor, fut: torch.Tensor, fut_mask: torch.Tensor) -> to
 
 
 def loss(pred: Prediction, fut: torch.Tensor, fut_mask: torch.Tensor, veh_mask: torch.Tensor,
-         kl_weight: float = 0.01) -> tuple[torch.Tensor, dict[str, float]]:
+         kl_weight: float = 0.01, counts: tuple[float, float] | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """Total loss and its parts (floats). counts: (egos, others) to average over, when this
+    batch is a chunk of a larger one (`group_counts` of the whole batch); default its own."""
     valid = veh_mask & fut_mask.any(-1)  # [B, A] vehicles with at least one future step
     fut = torch.where(fut_mask[..., None], fut, torch.zeros_like(fut))
     w = winners(pred.mean.detach(), fut, fut_mask)
@@ -47,12 +58,12 @@ def loss(pred: Prediction, fut: torch.Tensor, fut_mask: torch.Tensor, veh_mask: 
     if pred.logits.shape[-1] > 1:
         ce = torch.nn.functional.cross_entropy(pred.logits.flatten(0, 1), w.flatten(), reduction="none")
         per_agent = per_agent + ce.view_as(nll)
-        parts["ce"] = float(_split_mean(ce.view_as(nll), valid).detach())
-    total = _split_mean(per_agent, valid)
-    parts["nll"] = float(_split_mean(nll, valid).detach())
+        parts["ce"] = float(_split_mean(ce.view_as(nll), valid, counts).detach())
+    total = _split_mean(per_agent, valid, counts)
+    parts["nll"] = float(_split_mean(nll, valid, counts).detach())
     if pred.post_mu is not None:
         kl = 0.5 * (pred.post_mu.square() + (2 * pred.post_logstd).exp() - 1 - 2 * pred.post_logstd).sum(-1)
-        kl_m = _split_mean(kl, valid)
+        kl_m = _split_mean(kl, valid, counts)
         total = total + kl_weight * kl_m
         parts["kl"] = float(kl_m.detach())
     return total, parts

@@ -136,7 +136,7 @@ class P2DBM(nn.Module):
         cpose, cvalid = ctx.poses.expand(B, -1, -1), ctx.valid.expand(B, -1)
         d_road = torch.cdist(veh[..., :2], cpose[:, :R, :2])  # [B, A, R]
         d_road = d_road.masked_fill(~cvalid[:, None, :R], float("inf"))
-        road_idx = d_road.topk(k, dim=-1, largest=False).indices  # [B, A, k]
+        road_idx = _nearest_road(d_road, cvalid[:, :R], k) if Bc > 1 else d_road.topk(k, dim=-1, largest=False).indices
         n_rest = Tc - R
         bi = torch.arange(B, device=dev)[:, None, None]
         # columns in [A vehicles | Tc context tokens]
@@ -288,6 +288,29 @@ class P2DBM(nn.Module):
         y = (s * d[..., 0] + c * d[..., 1]).cumsum(-1)
         mean = torch.stack([x, y, yaw, d[..., 3].cumsum(-1)], -1)
         return mean, self.cfg.std_min + log_std.clamp(-7.0, 5.0).exp()
+
+
+def _nearest_road(d_road: torch.Tensor, valid: torch.Tensor, k: int) -> torch.Tensor:
+    """The k nearest road points of every agent, d_road [B, A, R], valid [B, R] (a prefix of
+    each row), for a batch of scenes with their own contexts (training): per scene, `topk` over
+    its valid points only, as that scene alone gets (trimmed to them), then padding columns
+    (masked) if it has fewer than k. Road points often lie at equal distances (lanes that
+    meet), and topk breaks such ties by where it runs, i.e. by how much padding follows: one
+    topk over the padded batch would pick other points than the scene alone. -> [B, A, k]."""
+    B, A, R = d_road.shape
+    counts = valid.sum(1)
+    n = counts.tolist()
+    prefix = bool((valid == (torch.arange(R, device=valid.device) < counts[:, None])).all())
+    if min(n) == R or not prefix:
+        return d_road.topk(k, dim=-1, largest=False).indices
+    out = []
+    for b, nb in enumerate(n):
+        kb = min(k, nb)
+        idx = d_road[b, :, :nb].topk(kb, dim=-1, largest=False).indices if kb else d_road.new_zeros(A, 0, dtype=torch.long)
+        if kb < k:  # padding columns after the valid ones (masked as invalid)
+            idx = torch.cat([idx, (nb + torch.arange(k - kb, device=idx.device)).expand(A, -1)], 1)
+        out.append(idx)
+    return torch.stack(out)
 
 
 def _self_attend_one(layer: nn.TransformerEncoderLayer, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
