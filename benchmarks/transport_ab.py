@@ -13,7 +13,9 @@ decode) in a driver process of its own, started with that tree on PYTHONPATH: th
 round trip of `p2dbm bench transport`, old against new.
 --client this: one client of this tree calls both services (the service side alone).
 
-Prints p50/p90/p99 in ms. Numbers, not assertions.
+Prints p50/p90/p99 in ms, and with --client own the CPU time per call of the client's thread,
+the client process and the service process (not inflated by preemption, unlike wall time on a
+busy machine). Numbers, not assertions.
 """
 from __future__ import annotations
 
@@ -46,6 +48,15 @@ def _env(root: Path) -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(root))
 
 
+def _proc_cpu(pid: int) -> float:
+    """User + system CPU seconds of a process, all its threads (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _drive(root: Path) -> int:
     """A driver process: this tree's client and service; `go N` on stdin -> N timed calls (JSON, s)."""
     sys.path.insert(0, str(root))
@@ -69,13 +80,15 @@ def _drive(root: Path) -> int:
         print(json.dumps({"ready": True}), flush=True)
         for line in sys.stdin:
             out = []
+            cpu0 = time.thread_time(), _proc_cpu(os.getpid()), _proc_cpu(proc.pid)
             for _ in range(int(line.split()[1])):
                 seq += 1
                 scene.seq = seq
                 t = time.perf_counter()
                 rp.plan(scene)
                 out.append(time.perf_counter() - t)
-            print(json.dumps(out), flush=True)
+            cpu1 = time.thread_time(), _proc_cpu(os.getpid()), _proc_cpu(proc.pid)
+            print(json.dumps({"wall": out, "cpu": [b - a for a, b in zip(cpu0, cpu1)]}), flush=True)
     finally:
         proc.terminate()
         proc.wait(5)
@@ -84,16 +97,20 @@ def _drive(root: Path) -> int:
     return 0
 
 
-def _report(times: dict[str, list[float]], trees: dict[str, Path]) -> None:
+def _report(times: dict[str, list[float]], trees: dict[str, Path], cpu: dict[str, list[float]] | None = None) -> None:
     import numpy as np
 
     for name, xs in times.items():
         a = np.asarray(xs) * 1e3
         print(f"{name} ({trees[name]}): n={len(a)} p50 {np.percentile(a, 50):.3f} "
               f"p90 {np.percentile(a, 90):.3f} p99 {np.percentile(a, 99):.3f} ms")
+        if cpu:
+            c = [x / len(a) * 1e6 for x in cpu[name]]
+            print(f"    CPU per call: client thread {c[0]:.0f} us, client process {c[1]:.0f} us, "
+                  f"service process {c[2]:.0f} us (processes: at the kernel's tick resolution, summed over blocks)")
 
 
-def _own_clients(trees: dict[str, Path], rounds: int, block: int) -> dict[str, list[float]]:
+def _own_clients(trees: dict[str, Path], rounds: int, block: int) -> tuple[dict, dict]:
     drivers = {name: subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--drive", str(root)],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=root,
                                       env=_env(root)) for name, root in trees.items()}
@@ -103,21 +120,23 @@ def _own_clients(trees: dict[str, Path], rounds: int, block: int) -> dict[str, l
             if "ready" not in msg:
                 raise SystemExit(f"{name}: {msg.get('error')}")
         times: dict[str, list[float]] = {name: [] for name in trees}
+        cpu: dict[str, list[float]] = {name: [0.0, 0.0, 0.0] for name in trees}
         for rnd in range(rounds + 1):
             for name, d in drivers.items():
                 d.stdin.write(f"go {block}\n")  # type: ignore[union-attr]
                 d.stdin.flush()  # type: ignore[union-attr]
-                xs = json.loads(d.stdout.readline())  # type: ignore[union-attr]
+                got = json.loads(d.stdout.readline())  # type: ignore[union-attr]
                 if rnd > 0:
-                    times[name] += xs
-        return times
+                    times[name] += got["wall"]
+                    cpu[name] = [a + b for a, b in zip(cpu[name], got["cpu"])]
+        return times, cpu
     finally:
         for d in drivers.values():
             d.stdin.close()  # type: ignore[union-attr]
             d.wait(15)
 
 
-def _this_client(trees: dict[str, Path], rounds: int, block: int) -> dict[str, list[float]]:
+def _this_client(trees: dict[str, Path], rounds: int, block: int) -> tuple[dict, None]:
     sys.path.insert(0, str(ROOT))
     from bridge.client import Discovery, RemotePlanner
     from planner_service import transport
@@ -151,7 +170,7 @@ def _this_client(trees: dict[str, Path], rounds: int, block: int) -> dict[str, l
                     rp.plan(scene)
                     if rnd > 0:
                         times[name].append(time.perf_counter() - t)
-        return times
+        return times, None
     finally:
         for proc in procs:
             proc.terminate()
@@ -170,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     trees = {"old": args.other.resolve(), "new": ROOT}
     run = _own_clients if args.client == "own" else _this_client
-    _report(run(trees, args.rounds, args.block), trees)
+    times, cpu = run(trees, args.rounds, args.block)
+    _report(times, trees, cpu)
     return 0
 
 
