@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="emulate a planner latency of D ticks in lockstep instead of the wall clock")
     ap.add_argument("--lockstep", action="store_true",
                     help="run the lockstep column here (benchmark options) instead of reading the grid's results")
+    ap.add_argument("--lockstep-only", action="store_true",
+                    help="only the lockstep column (deterministic: needs no quiet machine)")
     ap.add_argument("--time-indexed", action="store_true",
                     help="hold stale plans by the time elapsed (the old held_target), for comparison")
     ap.add_argument("--out", type=Path, default=None, help="write each episode.json under this folder")
@@ -68,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         kw = dict(user_kw)
         planner = planners.make(args.planner, **kw)
+    args.lockstep |= args.lockstep_only
     lock_planner = planners.make(args.planner, **user_kw) if args.lockstep else None
     lock = {} if args.lockstep else lockstep_outcomes(args.planner)
     mode = f"latency {args.latency_ticks} ticks (emulated)" if args.latency_ticks else "realtime"
@@ -78,6 +81,12 @@ def main(argv: list[str] | None = None) -> int:
         scen, seed = item.split(":")
         cfg = EpisodeConfig(scen, int(seed), args.planner, realtime=not args.latency_ticks,
                             latency_ticks=args.latency_ticks)
+        if args.lockstep_only:
+            lr = run_episode(EpisodeConfig(scen, int(seed), args.planner), lock_planner)
+            n_lock += lr.outcome == "success"
+            off_lock += lr.outcome == "offroad"
+            print(f"  {scen:<22} s{seed}: lockstep {lr.outcome:<8} {lr.detail}", flush=True)
+            continue
         r = run_episode(cfg, planner)
         if args.out:
             write_episode(r, args.out / f"{scen}_s{seed}")
@@ -98,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{rt['plan_age_s_p50']:.1f} s, max {rt['plan_age_s_max']:.1f} s; load {os.getloadavg()[0]:.1f})",
               flush=True)
     n = len(args.episodes)
+    if args.lockstep_only:
+        print(f"success: lockstep {n_lock}/{n}; offroad {off_lock}/{n}; load average {os.getloadavg()[0]:.1f}")
+        return 0
     print(f"success: {'latency' if args.latency_ticks else 'realtime'} {n_rt}/{n}, lockstep {n_lock}/{n}; "
           f"offroad {off_rt}/{n} vs {off_lock}/{n}; load average {os.getloadavg()[0]:.1f}")
     return 0
