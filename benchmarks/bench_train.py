@@ -113,7 +113,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     configs = args.configs.split(",")
     if args.batching:  # old command lines: --batching random,bucket
-        configs = ["padded" if b == "random" else "before" for b in args.batching.split(",")]
+        configs = ["before/bucket=0" if b == "random" else "before" for b in args.batching.split(",")]
     specs = {c: parse_config(c) for c in configs}
     data, store_dir = args.data, args.store
     if data is None and store_dir is None:
@@ -133,7 +133,9 @@ def main() -> None:
         bs = p.train.batch_size
         print(f"{name}: store {store_dir} ({len(store)} samples, {n_veh.mean():.1f} vehicles/scene, route "
               f"{store.features.route_points} tokens), batch {bs}, {args.threads} threads, "
-              f"{args.steps} steps x {args.rounds} rounds per configuration{', no trimming' if args.no_trim else ''}")
+              + (f"loss curve of {args.curve} steps" if args.curve else
+                 f"{args.steps} steps x {args.rounds} rounds per configuration")
+              + (", no trimming" if args.no_trim else ""))
         if args.curve:
             curve(store, p, configs, specs, args)
             continue
