@@ -91,3 +91,15 @@ def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_b
     bend = 20.0 * np.stack([np.cos(th), np.sin(th)], 1)
     r = np.hypot(*smooth_route(bend, 3.0)[15:-15].T)
     assert np.all(np.abs(r - 20.0) < 0.35)  # ~sigma^2 / 2R inwards
+
+
+def test_the_tracker_drives_like_the_bridge_ego():
+    # the planner does not import the bridge, so Tracker repeats the ego's limits and the PID
+    # stage's steering gains: they must stay the bridge's (bridge/ego.py)
+    from bridge.ego import EgoParams
+
+    p, tr = EgoParams(), Tracker()
+    assert (tr.wheelbase_m, tr.rear_axle_to_centre_m, tr.max_steer_rad, tr.max_steer_rate_radps) == \
+        (p.wheelbase_m, p.rear_axle_to_centre_m, p.max_steer_rad, p.max_steer_rate_radps)
+    assert (tr.lookahead_s, tr.min_lookahead_m, tr.heading_kp, tr.heading_kd) == \
+        (p.plan_lookahead_s, p.min_lookahead_m, p.steer_kp, p.steer_kd)
