@@ -2,7 +2,7 @@
 import numpy as np
 
 from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
-                                                      next_lane_toward, route_proposals, smooth_route)
+                                                      next_lane_toward, route_proposals, smooth_route, stop_before)
 
 
 def two_lanes():
@@ -103,3 +103,31 @@ def test_the_tracker_drives_like_the_bridge_ego():
         (p.wheelbase_m, p.rear_axle_to_centre_m, p.max_steer_rad, p.max_steer_rate_radps)
     assert (tr.lookahead_s, tr.min_lookahead_m, tr.heading_kp, tr.heading_kd) == \
         (p.plan_lookahead_s, p.min_lookahead_m, p.steer_kp, p.steer_kd)
+
+
+def test_a_profile_capped_by_a_stop_point_stands_before_it():
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
+    cfg = ProposalConfig((0.0, 2.0), (0.0,), stop_at_m=25.0, stop_decel_mps2=3.0)
+    hold, faster = route_proposals(route, 10.0, 13.9, 8, 0.5, cfg)
+    for p in (hold, faster):
+        assert p[-1, 3] == 0.0 and 20.0 < p[-1, 0] <= 25.1  # stands at the point (the last 0.7 m/s go at the 7 m/s^2 limit)
+        assert np.all(np.diff(p[:, 3]) <= 1e-9)  # braking only (the cap binds from 10 m/s at 25 m)
+    far = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,), stop_at_m=90.0))[0]
+    assert np.allclose(far[:, 3], 10.0)  # a stop point beyond the horizon's reach changes nothing
+
+
+def test_the_stop_cap_brakes_no_harder_than_the_ego_can():
+    v = np.full(40, 12.0)  # 12 m/s held, a stop point 5 m ahead: needs ~14 m/s^2, gets 7
+    capped = stop_before(v, 12.0, 5.0, 3.0)
+    assert np.all(np.diff(np.concatenate([[12.0], capped])) >= -7.0 * 0.1 - 1e-9)
+    assert capped[-1] == 0.0
+
+
+def test_the_lane_trace_reports_a_junction_ahead():
+    road = two_lanes()
+    lane, at_junction = current_lane(road, with_end=True)
+    assert len(lane) > 2 and not at_junction
+    road = road.copy()
+    road[(road[:, 0] > 30.0), 4] = 1.0  # the road is a junction from x = 30 m on
+    lane, at_junction = current_lane(road, with_end=True)
+    assert at_junction and lane[-1, 0] < 30.0

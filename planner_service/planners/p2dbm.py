@@ -40,6 +40,7 @@ from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 OTHERS = ("reactive", "open_loop", "constant_velocity")
+KEEP_LANE_STOP_GAP_M = 5.0  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,12 @@ class P2DBMConfig:
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
+    keep_lane_stop_mps2: float = 0.0
+    """Ours (0 = off): where the current lane goes on through a junction ahead that the route
+    reaches in another lane (an exit missed if the ego stays), the lane-keeping proposals brake
+    at this rate to stand KEEP_LANE_STOP_GAP_M before that junction instead of driving
+    through it: waiting for a gap at the last point a lane change is possible is the only
+    way to stay on the route."""
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
@@ -222,10 +229,14 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
             road = scene.road[scene.road_mask]
-            lane = current_lane(road)
+            lane, at_junction = current_lane(road, with_end=True)
             ahead = max(v0 * T * step_s, 20.0)
             if leaves_lane(route, lane, ahead):
                 keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))
+                if cfg.keep_lane_stop_mps2 > 0 and at_junction:
+                    length = float(np.sum(np.hypot(*np.diff(lane, axis=0).T)))
+                    keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
+                                   stop_decel_mps2=cfg.keep_lane_stop_mps2)
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
                 nxt = next_lane_toward(route, lane, _lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +32,11 @@ class ProposalConfig:
     lateral_offsets_m: tuple[float, ...] = (0.0,)
     lateral_time_s: float = 3.0
     lateral_min_dist_m: float = 10.0
+    stop_at_m: float = math.inf
+    stop_decel_mps2: float = 3.0
+    """A profile that would travel farther than stop_at_m brakes at stop_decel_mps2 (harder,
+    down to the ego's 7 m/s^2, where it must) so as to stand there: the lane-keeping proposals
+    where the route leaves the lane at a junction ahead (ours)."""
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
     drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
@@ -41,8 +47,8 @@ class ProposalConfig:
     def __post_init__(self) -> None:
         if not self.accels_mps2 or not self.lateral_offsets_m:
             raise ValueError("at least one acceleration and one lateral offset")
-        if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0:
-            raise ValueError("lateral_time_s and lateral_min_dist_m must be positive")
+        if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0 or self.stop_decel_mps2 <= 0:
+            raise ValueError("lateral_time_s, lateral_min_dist_m and stop_decel_mps2 must be positive")
 
     @property
     def count(self) -> int:
@@ -186,6 +192,8 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     for offset in cfg.lateral_offsets_m:
         for a in cfg.accels_mps2:
             v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
+            if cfg.stop_at_m < math.inf:
+                v = stop_before(v, speed_mps, cfg.stop_at_m, cfg.stop_decel_mps2)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
@@ -207,15 +215,32 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     return out
 
 
-def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> np.ndarray:
+def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float, hard_mps2: float = 7.0) -> np.ndarray:
+    """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) capped so that the ego
+    stands before it has travelled stop_m: at most sqrt(2 decel (stop_m - travelled)) (and
+    no step past the point), reached at up to hard_mps2 (the ego's braking limit) where the
+    cap falls faster than that (then it may stand beyond stop_m)."""
+    out = np.empty_like(v)
+    travelled, prev = 0.0, float(v0)
+    for k in range(len(v)):
+        left = stop_m - travelled
+        cap = min(math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))  # no overshoot
+        vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
+        travelled += 0.5 * (vk + prev) * _FINE_DT_S
+        out[k], prev = vk, vk
+    return out
+
+
+def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0, with_end: bool = False) -> Any:
     """The centreline [n, 2] of the lane the ego is in, traced forwards through the road
     points (ego frame, metres; road [R, 8+] x, y, yaw, lane_width, in_junction, ...): from the
     lane point nearest the ego, repeatedly the nearest point ahead that lies on the current
     heading's line (within a third of a lane) with about the same heading. The trace stops at
     a junction (the lanes through it overlap) or where no point continues the lane; an empty
-    array if the ego is in no lane or in a junction."""
+    array if the ego is in no lane or in a junction. with_end: -> (centreline, whether the
+    trace stopped at a junction, i.e. the lane goes on through it)."""
     if len(road) == 0:
-        return np.zeros((0, 2))
+        return (np.zeros((0, 2)), False) if with_end else np.zeros((0, 2))
     xy, yaw, width, junction = road[:, :2].astype(np.float64), road[:, 2], road[:, 3], road[:, 4] > 0.5
     c, s = np.cos(yaw), np.sin(yaw)
     lat = -s * (0 - xy[:, 0]) + c * (0 - xy[:, 1])  # the ego's offset from each point's line
@@ -223,10 +248,10 @@ def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6
     dy = np.abs((yaw + np.pi) % (2 * np.pi) - np.pi)
     here = (np.abs(lat) < width / 2) & (np.abs(along) < step_max_m) & (dy < 0.6) & ~junction
     if not here.any():
-        return np.zeros((0, 2))
+        return (np.zeros((0, 2)), False) if with_end else np.zeros((0, 2))
     i = int(np.flatnonzero(here)[np.argmin(np.abs(along[here]) + np.abs(lat[here]))])
     p, h = xy[i] + along[i] * np.array([c[i], s[i]]), float(yaw[i])  # the lane centre beside the ego
-    pts, total = [p], 0.0
+    pts, total, at_junction = [p], 0.0, False
     while total < length_m:
         ch, sh = np.cos(h), np.sin(h)
         d = xy - p
@@ -238,11 +263,12 @@ def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6
             break
         j = int(np.flatnonzero(ok)[np.argmin(a[ok])])
         if junction[j]:
+            at_junction = True
             break
         total += float(np.hypot(*(xy[j] - p)))
         p, h = xy[j], float(yaw[j])
         pts.append(p)
-    return np.asarray(pts)
+    return (np.asarray(pts), at_junction) if with_end else np.asarray(pts)
 
 
 def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m: float = 1.0) -> bool:
