@@ -1,8 +1,11 @@
 """Route-anchored proposals and the lane tracer (numpy, no SUMO)."""
 import numpy as np
+import pytest
 
+from planner_service import kinematics as kin
 from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
-                                                      next_lane_toward, route_proposals, smooth_route, stop_before)
+                                                      next_lane_toward, route_proposals, smooth_route, stop_before,
+                                                      track_path)
 
 
 def two_lanes():
@@ -94,15 +97,42 @@ def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_b
 
 
 def test_the_tracker_drives_like_the_bridge_ego():
-    # the planner does not import the bridge, so Tracker repeats the ego's limits and the PID
-    # stage's steering gains: they must stay the bridge's (bridge/ego.py)
-    from bridge.ego import EgoParams
+    # one car for both: the bridge's ego and the planner's tracker take their limits and
+    # steering gains from planner_service.kinematics ...
+    from bridge.ego import EgoParams, EgoState, PIDStage, step_bicycle
 
     p, tr = EgoParams(), Tracker()
-    assert (tr.wheelbase_m, tr.rear_axle_to_centre_m, tr.max_steer_rad, tr.max_steer_rate_radps) == \
-        (p.wheelbase_m, p.rear_axle_to_centre_m, p.max_steer_rad, p.max_steer_rate_radps)
-    assert (tr.lookahead_s, tr.min_lookahead_m, tr.heading_kp, tr.heading_kd) == \
-        (p.plan_lookahead_s, p.min_lookahead_m, p.steer_kp, p.steer_kd)
+    shared = (kin.WHEELBASE_M, kin.REAR_AXLE_TO_CENTRE_M, kin.MAX_STEER_RAD, kin.MAX_STEER_RATE_RADPS,
+              kin.PLAN_LOOKAHEAD_S, kin.MIN_LOOKAHEAD_M, kin.HEADING_KP, kin.HEADING_KI, kin.HEADING_KD)
+    assert (p.wheelbase_m, p.rear_axle_to_centre_m, p.max_steer_rad, p.max_steer_rate_radps, p.plan_lookahead_s,
+            p.min_lookahead_m, p.steer_kp, p.steer_ki, p.steer_kd) == shared
+    assert (tr.wheelbase_m, tr.rear_axle_to_centre_m, tr.max_steer_rad, tr.max_steer_rate_radps, tr.lookahead_s,
+            tr.min_lookahead_m, tr.heading_kp, tr.heading_ki, tr.heading_kd) == shared
+    assert tr.heading_gain == kin.HEADING_GAIN
+    # ... and the tracker drives a path as the bridge's own PID stage and bicycle do, aimed at
+    # the same point of the path every step: a lane change of 3.5 m in 4 m at 12 m/s (the
+    # wheel hits its rate limit), speed constant (the tracker follows the path's speeds)
+    dt_s, v0 = 0.1, 12.0
+    t = np.arange(1, 91) * dt_s
+    x = v0 * t
+    u = np.clip((x - 10.0) / 4.0, 0.0, 1.0)
+    xy = np.stack([x, 3.5 * u * u * (3.0 - 2.0 * u)], 1)
+    heading = np.arctan2(np.gradient(xy[:, 1]), np.gradient(xy[:, 0]))
+    want_xy, want_yaw = track_path(xy, heading, np.full(len(t), v0), v0, dt_s, 80, tr)
+    pid, s, driven = PIDStage(p), EgoState(0.0, 0.0, 0.0, v0), []
+    n_la = int(round(tr.lookahead_s / dt_s))
+    for k in range(80):
+        i = min(k + n_la - 1, len(xy) - 1)
+        c, sn = np.cos(s.yaw_rad), np.sin(s.yaw_rad)
+        dx, dy = xy[i, 0] - s.x_m, xy[i, 1] - s.y_m
+        _, steer = pid.control(s, c * dx + sn * dy, -sn * dx + c * dy, heading[i] - s.yaw_rad, v0, dt_s, has_plan=True)
+        s = step_bicycle(s, 0.0, steer, dt_s, p)
+        driven.append((s.x_m, s.y_m, s.yaw_rad, s.steer_rad))
+    driven = np.asarray(driven)
+    assert np.abs(np.diff(driven[:, 3], prepend=0.0)).max() == pytest.approx(p.max_steer_rate_radps * dt_s)
+    assert abs(driven[-1, 1] - 3.5) < 0.01  # it changed lanes
+    np.testing.assert_allclose(driven[:, :2], want_xy, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(driven[:, 2], want_yaw, rtol=0, atol=1e-9)  # the ego's yaw is wrapped, here within +-pi
 
 
 def test_a_profile_capped_by_a_stop_point_stands_before_it():

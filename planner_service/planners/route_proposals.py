@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from planner_service import kinematics as kin
+
 _FINE_DT_S = 0.1  # integration step of the speed profiles
 
 
@@ -57,21 +59,23 @@ class ProposalConfig:
 
 @dataclass(frozen=True)
 class Tracker:
-    """The bridge's ego and the steering half of its PID stage (bridge/ego.py EgoParams and
-    PIDStage defaults; the planner does not import the bridge): pure pursuit from the rear
-    axle on the point `lookahead_s` ahead on the path (at least `min_lookahead_m` away) plus
-    `heading_gain` x (kp x heading error + kd x its rate), steering rate and angle limited.
+    """The bridge's ego and the steering half of its PID stage, from planner_service.kinematics
+    (the bicycle, the steering limits, the steering command and their defaults, which
+    bridge/ego.py drives the ego with): pure pursuit from the rear axle on the point
+    `lookahead_s` ahead on the path (at least `min_lookahead_m` away) plus `heading_gain` x
+    (kp x heading error + ki x its integral + kd x its rate), steering rate and angle limited.
     The speed follows the proposal's profile (the PID stage's acceleration feed-forward)."""
 
-    wheelbase_m: float = 2.8
-    rear_axle_to_centre_m: float = 1.4
-    max_steer_rad: float = 0.6
-    max_steer_rate_radps: float = 1.2
-    lookahead_s: float = 0.5
-    min_lookahead_m: float = 3.0
-    heading_gain: float = 0.2
-    heading_kp: float = 1.0
-    heading_kd: float = 0.1
+    wheelbase_m: float = kin.WHEELBASE_M
+    rear_axle_to_centre_m: float = kin.REAR_AXLE_TO_CENTRE_M
+    max_steer_rad: float = kin.MAX_STEER_RAD
+    max_steer_rate_radps: float = kin.MAX_STEER_RATE_RADPS
+    lookahead_s: float = kin.PLAN_LOOKAHEAD_S
+    min_lookahead_m: float = kin.MIN_LOOKAHEAD_M
+    heading_gain: float = kin.HEADING_GAIN
+    heading_kp: float = kin.HEADING_KP
+    heading_kd: float = kin.HEADING_KD
+    heading_ki: float = kin.HEADING_KI
 
     def __post_init__(self) -> None:
         if min(self.wheelbase_m, self.max_steer_rad, self.max_steer_rate_radps, self.lookahead_s) <= 0:
@@ -84,35 +88,21 @@ def track_path(xy: np.ndarray, heading: np.ndarray, v: np.ndarray, v0: float, dt
     ...; F' >= steps + lookahead_s / dt_s) from the ego's pose (origin, heading 0, speed v0,
     wheels straight) -> the driven centre positions [steps, 2] and headings [steps]."""
     n_la = max(1, int(round(tr.lookahead_s / dt_s)))
-    c_r, wb = tr.rear_axle_to_centre_m, tr.wheelbase_m
+    steering = kin.SteeringPID(tr.wheelbase_m, tr.rear_axle_to_centre_m, tr.min_lookahead_m, tr.heading_gain,
+                               tr.heading_kp, tr.heading_ki, tr.heading_kd)
     x = y = yaw = steer = 0.0
-    speed, h_prev = float(v0), None
+    speed = float(v0)
     out_xy, out_yaw = np.zeros((steps, 2)), np.zeros(steps)
     for k in range(steps):
         i = min(k + n_la - 1, len(xy) - 1)  # the path at t_k + lookahead (index i is time (i + 1) dt)
         cy, sy = math.cos(yaw), math.sin(yaw)
         dx, dy = xy[i, 0] - x, xy[i, 1] - y
-        lx, ly = cy * dx + sy * dy, -sy * dx + cy * dy
-        dist = math.hypot(lx, ly)
-        cmd = steer
-        if dist > 1e-3:
-            la = max(dist, tr.min_lookahead_m)
-            px, py = lx / dist * la + c_r, ly / dist * la
-            pursuit = math.atan2(2.0 * wb * math.sin(math.atan2(py, px)), math.hypot(px, py))
-            herr = (float(heading[i]) - yaw + math.pi) % (2 * math.pi) - math.pi
-            hd = 0.0 if h_prev is None else (herr - h_prev) / dt_s
-            h_prev = herr
-            cmd = pursuit + tr.heading_gain * (tr.heading_kp * herr + tr.heading_kd * hd)
-        max_d = tr.max_steer_rate_radps * dt_s
-        steer = min(max(cmd, steer - max_d, -tr.max_steer_rad), steer + max_d, tr.max_steer_rad)
+        cmd = steering.command(cy * dx + sy * dy, -sy * dx + cy * dy, float(heading[i]) - yaw, dt_s)
+        steer = kin.limit_steer(steer, steer if cmd is None else cmd, dt_s, tr.max_steer_rad, tr.max_steer_rate_radps)
         v_new = float(v[k])
-        v_mid = 0.5 * (speed + v_new)
-        rx, ry = x - c_r * math.cos(yaw), y - c_r * math.sin(yaw)
-        yaw_new = yaw + v_mid / wb * math.tan(steer) * dt_s
-        yaw_mid = 0.5 * (yaw + yaw_new)
-        rx, ry = rx + v_mid * math.cos(yaw_mid) * dt_s, ry + v_mid * math.sin(yaw_mid) * dt_s
-        yaw, speed = yaw_new, v_new
-        x, y = rx + c_r * math.cos(yaw), ry + c_r * math.sin(yaw)
+        x, y, yaw = kin.bicycle_move(x, y, yaw, speed, v_new, steer, dt_s, tr.wheelbase_m, tr.rear_axle_to_centre_m,
+                                     wrap_yaw=False)
+        speed = v_new
         out_xy[k], out_yaw[k] = (x, y), yaw
     return out_xy, out_yaw
 
