@@ -77,12 +77,22 @@ class PlannerService:
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._token: Any = None
+        # requests, errors, inline: counted on zenoh's receive thread and on the workers, so only
+        # through `_count` (`+=` on a Counter reads, then writes: two threads can lose a count)
         self.counts = collections.Counter()
+        self._counts_lock = threading.Lock()
         self.started_unix = time.time()
 
     # ---- the pure part -------------------------------------------------------------
+    def _count(self, key: str) -> None:
+        """counts[key] += 1, under the counts' lock."""
+        with self._counts_lock:
+            self.counts[key] += 1
+
     def info(self) -> dict[str, Any]:
         cfg = self._prototype.info()
+        with self._counts_lock:
+            counts = self.counts.copy()
         return {
             "planner": self.planner_name, "name": self.name, "instance": self.instance,
             "namespace": self.namespace, "model": cfg.get("model", self.planner_name),
@@ -91,19 +101,18 @@ class PlannerService:
             "schemas": {"request": wire.SCENE_SCHEMA, "reply": wire.TARGET_SCHEMA, "error": wire.ERROR_SCHEMA},
             "config": cfg, "workers": self.workers, "host": socket.gethostname(), "pid": os.getpid(),
             "started_unix": round(self.started_unix, 3), "runs": len(self._runs),
-            "requests": self.counts["requests"], "errors": self.counts["errors"],
-            "answered_inline": self.counts["inline"],
+            "requests": counts["requests"], "errors": counts["errors"], "answered_inline": counts["inline"],
         }
 
     def handle(self, payload: bytes | None, encoding: str = wire.SCENE_ENCODING) -> tuple[bool, bytes]:
         """(True, encoded Target) or (False, encoded error reply). Never raises."""
-        self.counts["requests"] += 1
+        self._count("requests")
         try:
             ok, body = self._handle(payload, encoding)
         except Exception as e:  # a bug here must still produce a reply
             ok, body = False, wire.encode_error("planner_error", f"internal: {type(e).__name__}: {e}")
         if not ok:
-            self.counts["errors"] += 1
+            self._count("errors")
         return ok, body
 
     def _handle(self, payload: bytes | None, encoding: str) -> tuple[bool, bytes]:
@@ -232,7 +241,7 @@ class PlannerService:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else None
             encoding = str(query.encoding) if query.encoding is not None else ""
-            self.counts["requests"] += 1
+            self._count("requests")
             scene = self._decode(payload, encoding)
             if not isinstance(scene, wire.Scene):
                 self._respond(query, *scene)  # type: ignore[misc]
@@ -244,7 +253,7 @@ class PlannerService:
                         reply = self._answer_locked(run, scene, payload)  # type: ignore[arg-type]
                     finally:
                         run.lock.release()
-                    self.counts["inline"] += 1
+                    self._count("inline")
                     self._respond(query, *reply)
                     return
             self._queue.put_nowait((query, scene, payload))
@@ -256,7 +265,7 @@ class PlannerService:
     def _respond(self, query: Any, ok: bool, body: bytes) -> None:
         """Send the reply and finalize the query (the client stops waiting); count an error."""
         if not ok:
-            self.counts["errors"] += 1
+            self._count("errors")
         try:
             with query:
                 if ok:  # express: not held back for batching

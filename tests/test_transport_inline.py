@@ -2,6 +2,10 @@
 once and what it hands to a worker; the targets are the same either way."""
 from __future__ import annotations
 
+import collections
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -121,3 +125,33 @@ def test_malformed_and_overload_are_answered_in_the_callback(svc):
     _drain(svc)
     assert all(q.replies[0][0] for q in queued[:4])
     assert svc.info()["errors"] == 3 and svc.info()["requests"] == 7
+
+
+class _SlowCounter(collections.Counter):
+    """A Counter that gives up the GIL between reading a count and writing it back, so that an
+    unguarded `+=` from two threads loses counts on every run, not once in a blue moon."""
+
+    def __getitem__(self, key):
+        value = super().__getitem__(key)
+        time.sleep(0)
+        return value
+
+
+def test_counts_are_exact_when_the_receive_thread_and_a_worker_count_at_once(svc):
+    svc.counts = _SlowCounter()
+    n, body = 300, wire.encode_error("planner_error", "worker failed")
+
+    def receive_thread():  # a malformed scene: a request and an error, both counted in the callback
+        for _ in range(n):
+            svc._on_plan(FakeQuery(b"\xc1junk"))
+
+    def worker():  # a worker answering with an error
+        for _ in range(n):
+            svc._respond(FakeQuery(b""), False, body)
+
+    threads = [threading.Thread(target=receive_thread), threading.Thread(target=worker)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert svc.info()["requests"] == n and svc.info()["errors"] == 2 * n
