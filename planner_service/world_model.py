@@ -37,6 +37,13 @@ class RewardConfig:
     """Ours (0 = the paper): the ego's box grows by these margins (front and rear, each side)
     in the rollouts' collision test, for the drivers that react to a cut-in later than the
     learned model predicts (SUMO's drivers see the ego only once it is in their lane)."""
+    front_margin_m: float = 0.0
+    front_headway_s: float = 0.0
+    """Ours (0 = the paper): every other vehicle's box reaches this much farther ahead of it,
+    plus its speed x front_headway_s, in the rollouts' collision test. A rollout that cuts in
+    just ahead of a follower collides with that buffer: SUMO's drivers see the ego only once
+    it is in their lane and then brake with their own reaction time (or accelerate from a
+    crawl into the gap they saw), where the learned model has them keep their distance."""
     ped_substeps: int = 5
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     ped_margin_m: float = 0.0
@@ -48,6 +55,8 @@ class RewardConfig:
     def __post_init__(self) -> None:
         if self.ped_substeps < 1:
             raise ValueError("ped_substeps must be >= 1")
+        if self.front_margin_m < 0 or self.front_headway_s < 0:
+            raise ValueError("front_margin_m and front_headway_s must be >= 0")
         if not 0 < self.discount <= 1:
             raise ValueError("discount must be in (0, 1]")
 
@@ -122,7 +131,13 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
         grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=veh.device)
         ego = ego + grow
-    hit = boxes_overlap(ego, boxes[:, 1:]) & vmask[:, 1:]
+    others = boxes[:, 1:]
+    if cfg.front_margin_m or cfg.front_headway_s:  # the others' boxes reach ahead of them (ours)
+        ahead = cfg.front_margin_m + cfg.front_headway_s * m[:, 1:, 3].clamp_min(0.0)  # [B, A-1] metres
+        yaw = others[..., 2]
+        others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
+                              yaw, others[..., 3] + ahead, others[..., 4]], -1)
+    hit = boxes_overlap(ego, others) & vmask[:, 1:]
     collided = hit.any(-1)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)

@@ -49,3 +49,20 @@ def test_offroad_distance():
     ego = torch.tensor([[10.0, 1.0], [10.0, 3.0], [10.0, -6.0]])
     out = offroad_m(ego, road)
     assert out[0] < 0 and abs(out[1] - 1.25) < 1e-5 and abs(out[2] - 4.25) < 1e-5
+
+
+def test_the_front_buffer_catches_a_cut_in_ahead_of_a_follower_only():
+    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
+    scale = 50.0
+    veh = torch.zeros(2, 2, 7)
+    veh[:, :, 4], veh[:, :, 5], veh[:, :, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
+    veh[:, 1, 3] = 8.0 / scale  # the other drives at 8 m/s along +x
+    veh[0, 1, 0] = -5.5 / scale  # a follower: its front 1 m behind the ego's rear
+    veh[1, 1, 0] = 5.5 / scale  # a leader: its rear 1 m ahead of the ego's front
+    mask = torch.ones(2, 2, dtype=torch.bool)
+    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig())
+    assert coll.tolist() == [False, False]
+    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig(front_margin_m=0.5, front_headway_s=0.1))
+    assert coll.tolist() == [True, False]  # 0.5 + 0.8 m reach past the 1 m gap ahead of the follower only
+    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig(front_margin_m=0.5))
+    assert coll.tolist() == [False, False]
