@@ -202,13 +202,20 @@ def route_follow_shift_m(model, scenes) -> tuple[float, float]:
     return float(np.median(shifts)), float(np.mean(nearer))
 
 
+@pytest.fixture(scope="module")
+def junction_scenes():
+    return _junction_scenes()
+
+
 @pytest.mark.integration
-def test_the_route_decides_where_the_trained_ego_modes_go():
-    """The route-frame checkpoint: at the stop line of a T junction, the route turning left
-    vs the same route mirrored (turning right) moves the expected ego endpoint left by at
-    least MIN_FOLLOW_M, and the most likely mode ends nearer its own route in most scenes."""
-    scenes = _junction_scenes()
-    model, _ = checkpoint.load(ROUTE_CKPT)
+@pytest.mark.parametrize("ckpt", [ROUTE_CKPT, CKPT_DIR / "cpu_multimodal_routeframe_e10.pt"], ids=["step100", "e10"])
+def test_the_route_decides_where_the_trained_ego_modes_go(junction_scenes, ckpt):
+    """The route-frame checkpoints (step 100, and the run at the end of its 10 epochs): at the
+    stop line of a T junction, the route turning left vs the same route mirrored (turning
+    right) moves the expected ego endpoint left by at least MIN_FOLLOW_M, and the most likely
+    mode ends nearer its own route in most scenes."""
+    scenes = junction_scenes
+    model, _ = checkpoint.load(ckpt)
     shift, nearer = route_follow_shift_m(model, scenes)
     assert shift >= MIN_FOLLOW_M and nearer >= 0.75, (shift, nearer)
 
