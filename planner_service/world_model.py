@@ -39,8 +39,10 @@ class RewardConfig:
     learned model predicts (SUMO's drivers see the ego only once it is in their lane)."""
     front_margin_m: float = 0.0
     front_headway_s: float = 0.0
+    front_closing_s: float = 0.0
     """Ours (0 = the paper): every other vehicle's box reaches this much farther ahead of it,
-    plus its speed x front_headway_s, in the rollouts' collision test. A rollout that cuts in
+    plus its speed x front_headway_s, plus front_closing_s x how much faster than the ego it
+    drives, in the rollouts' collision test. A rollout that cuts in
     just ahead of a follower collides with that buffer: SUMO's drivers see the ego only once
     it is in their lane and then brake with their own reaction time (or accelerate from a
     crawl into the gap they saw), where the learned model has them keep their distance."""
@@ -55,8 +57,8 @@ class RewardConfig:
     def __post_init__(self) -> None:
         if self.ped_substeps < 1:
             raise ValueError("ped_substeps must be >= 1")
-        if self.front_margin_m < 0 or self.front_headway_s < 0:
-            raise ValueError("front_margin_m and front_headway_s must be >= 0")
+        if min(self.front_margin_m, self.front_headway_s, self.front_closing_s) < 0:
+            raise ValueError("front_margin_m, front_headway_s and front_closing_s must be >= 0")
         if not 0 < self.discount <= 1:
             raise ValueError("discount must be in (0, 1]")
 
@@ -132,8 +134,10 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
         grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=veh.device)
         ego = ego + grow
     others = boxes[:, 1:]
-    if cfg.front_margin_m or cfg.front_headway_s:  # the others' boxes reach ahead of them (ours)
-        ahead = cfg.front_margin_m + cfg.front_headway_s * m[:, 1:, 3].clamp_min(0.0)  # [B, A-1] metres
+    if cfg.front_margin_m or cfg.front_headway_s or cfg.front_closing_s:  # the others' boxes reach ahead (ours)
+        v_other = m[:, 1:, 3].clamp_min(0.0)  # [B, A-1]
+        ahead = (cfg.front_margin_m + cfg.front_headway_s * v_other
+                 + cfg.front_closing_s * (v_other - m[:, :1, 3]).clamp_min(0.0))  # metres
         yaw = others[..., 2]
         others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
                               yaw, others[..., 3] + ahead, others[..., 4]], -1)

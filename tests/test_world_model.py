@@ -66,3 +66,15 @@ def test_the_front_buffer_catches_a_cut_in_ahead_of_a_follower_only():
     assert coll.tolist() == [True, False]  # 0.5 + 0.8 m reach past the 1 m gap ahead of the follower only
     _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig(front_margin_m=0.5))
     assert coll.tolist() == [False, False]
+
+
+def test_the_closing_buffer_grows_with_a_faster_follower():
+    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
+    scale = 50.0
+    veh = torch.zeros(2, 2, 7)
+    veh[:, :, 4], veh[:, :, 5], veh[:, :, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
+    veh[:, 1, 0] = -9.5 / scale  # a follower whose front is 5 m behind the ego's rear
+    veh[:, 1, 3] = 10.0 / scale
+    veh[0, 0, 3], veh[1, 0, 3] = 3.0 / scale, 9.0 / scale  # a slow ego (closing at 7 m/s) / a matched one (1 m/s)
+    _, coll, _ = step_reward(veh, torch.ones(2, 2, dtype=torch.bool), route, scale, RewardConfig(front_closing_s=1.0))
+    assert coll.tolist() == [True, False]
