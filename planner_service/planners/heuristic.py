@@ -18,13 +18,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from planner_service import kinematics
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.wire import PEDESTRIAN_COLUMNS, Scene, Target, col, cols
 
 LAT_ACCEL_MPS2 = 3.0  # comfortable lateral acceleration for the curve speed cap
-ACCEL_MPS2 = 3.0  # the ego's acceleration limit (bridge.ego.EgoParams.max_accel_mps2), for the extrapolation
+ACCEL_MPS2 = kinematics.MAX_ACCEL_MPS2  # the ego's acceleration limit, for the extrapolation
 # columns of the other agents: vehicles, then pedestrians (whose columns are the vehicles' first six)
 X, Y, YAW, SPEED, LENGTH, WIDTH = cols("vehicles", *PEDESTRIAN_COLUMNS)
 BOX = cols("vehicles", "x_m", "y_m", "yaw_rad", "length_m", "width_m")

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from planner_service import kinematics
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
@@ -42,8 +43,8 @@ class PDMConfig:
     idm_decel_mps2: float = 3.0  # IDM comfortable deceleration b
     idm_headway_s: float = 1.0  # IDM time headway T
     idm_min_gap_m: float = 2.0  # IDM jam distance s0
-    max_accel_mps2: float = 3.0  # the ego's limits (bridge.ego.EgoParams)
-    max_brake_mps2: float = 7.0
+    max_accel_mps2: float = kinematics.MAX_ACCEL_MPS2  # the ego's limits
+    max_brake_mps2: float = kinematics.MAX_BRAKE_MPS2
     lat_accel_mps2: float = 3.0  # curvature speed cap
     offset_ramp_m: float = 12.0  # a lateral offset is blended in over this distance (at least)
     behind_m: float = 0.0  # a same-direction agent whose centre is behind the ego's by this much is the one at fault
