@@ -544,7 +544,9 @@ def _p2dbm_route(**kw: Any) -> Planner:
                                                "ped_margin_m": ROUTE_PED_MARGIN_M, **kw})
 
 
-ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
+ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_e10_relax.pt"
+"""The route-frame run at the end of its 10 epochs with the 1.5 s offset relaxation (chosen on
+seeds 110-119: 33/50 against 28/50 for the step-100 file, results/exp/rf_e10, rf_base)."""
 
 
 @register("p2dbm_rf")
