@@ -134,3 +134,26 @@ def test_constant_velocity_samples_hold_the_others_speed_for_cv_steps(cv_steps, 
     x = states[-1, :, 1, 0] * FC.scale_m - 30.0  # [B] how far the other car went
     assert torch.allclose(x[cand.cv], torch.tensor(moved_m), atol=1e-4)
     assert torch.allclose(x[~cand.cv], torch.tensor(0.0), atol=1e-4)
+
+
+@pytest.mark.parametrize("stop_mps2", [0.0, 3.0])
+def test_lane_keeping_stands_before_a_junction_the_route_leaves_it_for(stop_mps2):
+    """The route changes to the left lane at once; the ego's own lane goes on through a
+    junction from x = 40 m (its last lane point before it: 36 m). With keep_lane_stop_mps2
+    the lane-keeping proposals stand 5 m before that point; without, they drive on at speed."""
+    scene = road_scene()
+    scene.vehicles_mask[1] = False  # no car ahead
+    scene.road[:40][scene.road[:40, 0] >= 40.0, 4] = 1.0  # the right lane's points from 40 m: a junction
+    scene.route[:, 1] = np.where(scene.route[:, 0] >= 8.0, 3.5, scene.route[:, 0] / 8.0 * 3.5)
+    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, accels_mps2=(0.0,),
+                      keep_lane_accels_mps2=(0.0, 2.0), keep_lane_stop_mps2=stop_mps2)
+    fc = p2dbm.forecast(StubModel([(0.0, 0.0, 0.0, 0.0)]), scene)
+    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
+    keep = cand.plans[1:]  # [the route proposal, then the two lane-keeping ones]
+    assert len(keep) == 2 and np.allclose(keep[:, :, 1], 0.0, atol=1e-6)  # in the ego's lane
+    if stop_mps2:
+        # braking at 3 m/s^2 from 10 m/s to stand at 31 m: 2 m/s left after 4 s, short of 31 m
+        assert np.all(keep[:, -1, 3] < 2.5) and np.all(keep[:, -1, 0] <= 36.0 - 5.0)
+        assert np.all(np.diff(keep[:, 3:, 3], axis=1) < 0)  # both brake from their 4th point on
+    else:
+        assert np.all(keep[:, -1, 0] >= 39.0)
