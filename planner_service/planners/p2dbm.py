@@ -545,10 +545,10 @@ def _p2dbm_route(**kw: Any) -> Planner:
 
 
 ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
-"""The route-frame run at step 100 with the 1.5 s offset relaxation. On all ten scenarios x dev
-seeds 110-119 it beats the same run at the end of its 10 epochs (cpu_multimodal_routeframe_e10_relax.pt):
-72/100 against 67/100 (results/exp/rf_base + rf_base_o5 against rf_e10 + rf_e10_o5; the
-10-epoch file wins the five merges 33 to 28 and loses the other five 34 to 44)."""
+"""The route-frame run at step 100 with the 1.5 s offset relaxation. On nine scenarios x dev seeds
+110-119 it edges the same run at the end of its 10 epochs (cpu_multimodal_routeframe_e10_relax.pt),
+62/90 against 59/90 (results/exp/rf_base + rf_base_o5 against rf_e10 + rf_e10_o5): the 10-epoch
+file wins the merges and loses the roundabouts and the yield."""
 
 
 @register("p2dbm_rf")
