@@ -205,7 +205,8 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     return out
 
 
-def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float, hard_mps2: float = 7.0) -> np.ndarray:
+def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
+                hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
     """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) capped so that the ego
     stands before it has travelled stop_m: at most sqrt(2 decel (stop_m - travelled)) (and
     no step past the point), reached at up to hard_mps2 (the ego's braking limit) where the
