@@ -1,7 +1,8 @@
 """The p2dbm search's speed and approximation switches (P2DBMConfig) against the exact search on
 recorded dense SUMO scenes (benchmarks/data/dense_scenes.msgpack): `rollout_chunk` (exact)
-gives the same decision and values; `reactive_radius_m` (an approximation) chooses the exact
-search's ego mode on at least 95 % of the scenes."""
+gives the same decision and values, and so does decoding only the vehicles whose steps are read
+(exact); `reactive_radius_m` and `reach_margin_m` (approximations) choose the exact search's ego
+mode on at least 95 % of the scenes."""
 from __future__ import annotations
 
 import sys
@@ -63,10 +64,61 @@ def test_reactive_radius_chooses_the_exact_mode_on_95_percent_of_recorded_scenes
     assert max(np.abs(a[1] - b[1]).max() for a, b in pairs) > 0  # the switch did change the rollouts
 
 
+def test_decoding_only_what_is_read_is_exact(scenes):
+    """rollout_step(decode=...) returns the rows of the full pass for the vehicles asked for,
+    bit for bit (their decoder reads every vehicle's encoding, no other vehicle's decoder)."""
+    from planner_service.model.features import featurize, to_tensors
+
+    model = planners.make("p2dbm").model
+    with torch.inference_mode():
+        f = to_tensors(featurize([scenes[8]], model.fc))
+        ctx = model.encode_context(f)
+        B, A = 6, f["veh"].shape[1]
+        veh = f["veh"].expand(B, -1, -1).clone()
+        veh[..., :2] += 0.02 * torch.randn(B, A, 2, generator=torch.Generator().manual_seed(1))
+        z = torch.randint(0, model.cfg.modes, (B, A), generator=torch.Generator().manual_seed(0))
+        full = model.rollout_step(veh, f["veh_mask"].expand(B, -1), ctx, z)
+        for idx in ([0, 3, 7], [1, 2, A - 1]):
+            d = torch.tensor(idx)
+            sub = model.rollout_step(veh, f["veh_mask"].expand(B, -1), ctx, z, decode=d)
+            assert sub.shape == (B, len(idx), 4)
+            assert torch.equal(sub, full[:, d])
+
+
+def test_reach_margin_chooses_the_exact_candidate_on_95_percent_of_recorded_scenes(scenes):
+    """reach_margin_m = 10: vehicles whose t = 0 forecast never comes within 10 m of any ego
+    plan replay it instead of reacting. On all 16 recorded scenes (the suite's and the wide
+    ones), for the proposals of `p2dbm_route` and the learned modes of `p2dbm` (N 4, T 8): the
+    chosen candidate is the exact search's on >= 95 % of the 32 searches, and fewer vehicles
+    react."""
+    from planner_service.planners import p2dbm as search
+
+    reacting = []
+    real = search._reactive
+
+    def counted(*a, **k):
+        r = real(*a, **k)
+        reacting.append((int(r.sum()), r.numel()))
+        return r
+
+    pairs = []
+    for name in ("p2dbm_route", "p2dbm"):
+        exact = _decisions(planners.make(name, samples=4), scenes)
+        search._reactive = counted
+        try:
+            approx = _decisions(planners.make(name, samples=4, reach_margin_m=10.0), scenes)
+        finally:
+            search._reactive = real
+        pairs += list(zip(exact, approx))
+    agree = np.mean([a[0] == b[0] for a, b in pairs])
+    assert agree >= 0.95, f"same candidate on {100 * agree:.0f} % of {len(pairs)} searches"
+    assert sum(n for n, _ in reacting) < 0.7 * sum(a for _, a in reacting)  # the switch does skip vehicles
+
+
 def test_switches_are_checked():
     from planner_service.planners.p2dbm import P2DBMConfig
 
-    for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}):
+    for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}, {"reach_margin_m": -1.0}):
         with pytest.raises(ValueError):
             P2DBMConfig(**bad)
 

@@ -109,9 +109,10 @@ class RelPoseCrossAttention(nn.Module):
 
     def forward(self, x: torch.Tensor, veh_kv: torch.Tensor, ctx_kv: torch.Tensor, slots: Slots,
                 bias: torch.Tensor) -> torch.Tensor:
-        """x [B, A, K, D] queries; veh_kv [B, A, 2D] and ctx_kv [Bc, Tc, 2D] `project`ed
-        tokens (Bc = 1: one context for all B); slots of the B*A agents; bias [BA, 1, M]
-        (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
+        """x [B, A, K, D] queries; veh_kv [B, A', 2D] and ctx_kv [Bc, Tc, 2D] `project`ed
+        tokens (Bc = 1: one context for all B; A' >= A for K > 1: the queries may be a subset
+        of the vehicles, `P2DBM.rollout_step`'s `decode`); slots of the B*A agents; bias
+        [BA, 1, M] (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
         B, A, K, D = x.shape
         BA, H, dh, M = B * A, self.heads, self.dh, slots.slots
         w_in, b_in, w_out, b_out = self.folded()
@@ -120,7 +121,7 @@ class RelPoseCrossAttention(nn.Module):
         if K == 1:  # one query per agent: scores against every token, no per-pair gather of keys
             return x + self.drop(F.linear(self._dense(q, qf, veh_kv, ctx_kv, slots, bias), w_out, b_out)).view(B, A, 1, D)
         path = self.train_path if torch.is_grad_enabled() and (qq.requires_grad or ctx_kv.requires_grad) else "gather"
-        bank = torch.cat([veh_kv.reshape(BA, -1), ctx_kv.reshape(-1, ctx_kv.shape[-1])])  # [N, 2D]
+        bank = torch.cat([veh_kv.reshape(-1, veh_kv.shape[-1]), ctx_kv.reshape(-1, ctx_kv.shape[-1])])  # [N, 2D]
         if path == "split":  # keys and values gathered from two banks: the backward scatters into
             kv = bank.view(-1, H, 2, dh)  # the small banks, not into both halves of one large gather
             gk = kv[:, :, 0].reshape(-1, dh).index_select(0, slots.rows).view(BA, H, M, dh)

@@ -248,7 +248,8 @@ class P2DBM(nn.Module):
         return torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)  # [A, K, D]
 
     @torch.inference_mode()
-    def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, z: torch.Tensor) -> torch.Tensor:
+    def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, z: torch.Tensor,
+                     decode: torch.Tensor | None = None) -> torch.Tensor:
         """The closed-loop planner's per-step pass: the first predicted step (0.5 s) of mode
         z[b, a] of every vehicle, i.e. `forward(dict(feats, veh=veh, veh_mask=vmask),
         context=ctx).mean[b, a, z[b, a], 0]`, without the work nobody reads: the last decoder
@@ -258,23 +259,35 @@ class P2DBM(nn.Module):
 
         veh [B, A, 7], vmask [B, A] (the rollouts' current states), ctx from `encode_context`
         of the planned scene, z [B, A] long -> [B, A, 4] (dx, dy, dyaw, dspeed in each
-        vehicle's current frame, featurizer units)."""
+        vehicle's current frame, featurizer units).
+
+        decode [n] long (increasing vehicle indices; None = all A): only these vehicles are
+        decoded and returned, [B, n, 4] in that order. The others are still encoded and
+        attended to as keys: a vehicle's decoder reads the encodings of all vehicles but no
+        other vehicle's decoder state (its self-attention runs over its own modes), so the
+        decoded rows are those of the full pass (up to float rounding). The decoder with its
+        K queries per vehicle is most of a pass (~85 % with 30 vehicles): a caller that needs
+        some vehicles' steps only (the ego's is given by its candidate; vehicles that replay
+        their forecast) skips theirs."""
         if self.training or self.cfg.variant == "cvae":
             raise ValueError("rollout_step needs a multimodal or unimodal model in eval mode")
         B, A = veh.shape[:2]
         slots = self._slots(veh, vmask, ctx)
         enc = self._encode(veh, slots, ctx)
         q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
-        K, last = q.shape[2], len(self.dec_attn) - 1
+        dec_slots = slots
+        if decode is not None:
+            q, z, dec_slots = q[:, decode], z[:, decode], _slot_rows(slots, decode, B, A, self.cfg.heads)
+        n, K, last = q.shape[1], q.shape[2], len(self.dec_attn) - 1
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
-            q = attn(q, attn.project(enc), ctx.dec_kv[l], slots, slots.dec_bias)
+            q = attn(q, attn.project(enc), ctx.dec_kv[l], dec_slots, dec_slots.dec_bias)
             if l < last:
-                q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)
-        x = _self_attend_one(self.dec_self[last], q.reshape(B * A, K, -1), z.reshape(-1))  # [BA, D]
+                q = sa(q.reshape(B * n, K, -1)).view(B, n, K, -1)
+        x = _self_attend_one(self.dec_self[last], q.reshape(B * n, K, -1), z.reshape(-1))  # [Bn, D]
         ln, lin = self.traj_head
-        out = F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, A, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
-        if not self.cfg.ego_route_frame:
-            return out
+        out = F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, n, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
+        if not self.cfg.ego_route_frame or (decode is not None and int(decode[0]) != 0):
+            return out  # (without the ego in `decode` there is no ego row to re-read)
         return route_frame.first_step_ego(out, out[:, 0], veh, ctx, self.cfg.ego_route_relax_s / self.fc.step_s)
 
     def _trajectories(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -311,6 +324,15 @@ def _nearest_road(d_road: torch.Tensor, valid: torch.Tensor, k: int) -> torch.Te
             idx = torch.cat([idx, (nb + torch.arange(k - kb, device=idx.device)).expand(A, -1)], 1)
         out.append(idx)
     return torch.stack(out)
+
+
+def _slot_rows(slots: Slots, decode: torch.Tensor, B: int, A: int, heads: int) -> Slots:
+    """The slots of the agents `decode` [n] of every batch row (the bank is unchanged: its
+    rows still hold all A vehicles)."""
+    M = slots.slots
+    pick = lambda t: t.view(B, A, *t.shape[1:])[:, decode].reshape(-1, *t.shape[1:])  # noqa: E731
+    rows = slots.rows.view(B, A, heads * M)[:, decode].reshape(-1)
+    return Slots(rows, slots.cols[:, decode], pick(slots.hp), pick(slots.enc_bias), pick(slots.dec_bias))
 
 
 def _self_attend_one(layer: nn.TransformerEncoderLayer, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

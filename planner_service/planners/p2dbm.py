@@ -77,8 +77,14 @@ class P2DBMConfig:
     rollout_threads: int = 1
     reactive_radius_m: float = 0.0
     """Approximation (ours; 0 = off, every vehicle reacts): vehicles farther than this from the
-    ego at t = 0 replay their t = 0 forecast of their mode (open loop) and leave the model's
-    batch, so the reactive ones no longer see them. Its price: tests/test_search_switches.py."""
+    ego at t = 0 replay their t = 0 forecast of their mode (open loop); the model is not run
+    for them (their decoder, ~85 % of a pass, is skipped) but the reactive ones still see them
+    at their replayed poses. Its price: tests/test_search_switches.py."""
+    reach_margin_m: float = 0.0
+    """Approximation (ours; 0 = off): as reactive_radius_m, for the vehicles whose t = 0
+    forecast (any of its K modes) never comes within this distance of any candidate's ego plan
+    at the same step: the ones the ego cannot meet within the horizon. Its price:
+    tests/test_search_switches.py, benchmarks/bench_replan.py."""
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
@@ -86,8 +92,8 @@ class P2DBMConfig:
             raise ValueError("samples, plan_steps and replan_every must be >= 1, cv_samples and cv_steps >= 0")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
-        if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0:
-            raise ValueError("rollout_chunk and reactive_radius_m must be >= 0, rollout_threads >= 1")
+        if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0 or self.reach_margin_m < 0:
+            raise ValueError("rollout_chunk, reactive_radius_m and reach_margin_m must be >= 0, rollout_threads >= 1")
         if not (self.learned_modes or self.proposals):
             raise ValueError("at least one candidate set: learned_modes or proposals")
         # --planner-kw gives numbers or strings; tuples come from code
@@ -273,7 +279,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame).
     With a `judge`, a rollout that has collided leaves the model's batch (exact: nothing after
     its collision counts); its later states repeat its last one. cfg: the speed and
-    approximation switches (rollout_chunk, rollout_threads, reactive_radius_m)."""
+    approximation switches (rollout_chunk, rollout_threads, reactive_radius_m, reach_margin_m)."""
     import torch
 
     from planner_service.world_model import advance, constant_velocity_step, replay_step
@@ -287,22 +293,32 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     alive = torch.ones(B, dtype=torch.bool)
     cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
     replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
-    n = _reactive(f, cfg.reactive_radius_m, model.fc.scale_m)  # vehicles 0 .. n - 1 react
+    reacts = _reactive(f, fc, cand, cfg, model.fc.scale_m)  # [A] bool: these vehicles are decoded
+    far = ~reacts
     out = []
     for t in range(steps):
         if t == 0:
             delta = future[:, :, 0]  # the shared t = 0 pass
         elif others == "reactive":  # = model(rolled-out scene).mean[b, a, z[b, a], 0], only what is read
             delta = torch.zeros(B, A, 4)
-            if n < A:  # the far vehicles replay their forecast (reactive_radius_m)
-                delta[:, n:] = (replay_step(future[:, n:, t - 1], future[:, n:, t]) if t < future.shape[2]
-                                else constant_velocity_step(veh[:, n:], step_s))
+            if far.any():  # the vehicles out of reach replay their forecast (reactive_radius_m, reach_margin_m)
+                delta[:, far] = (replay_step(future[:, far, t - 1], future[:, far, t]) if t < future.shape[2]
+                                 else constant_velocity_step(veh[:, far], step_s))
             ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
             run = alive & ~replayed
-            if run.all():
-                delta[:, :n] = _rollout_step(model, veh[:, :n], vmask[:, :n], ctx, cand.z[:, :n], cfg)
+            # the ego's own step is not decoded where every running rollout replays a proposal (exact:
+            # `nxt` below overwrites it), nor are the vehicles that replay their forecast
+            dec = reacts.clone()
+            dec[0] = dec[0] & ~bool(cand.is_fixed[run].all())
+            idx = None if dec.all() else dec.nonzero()[:, 0]
+            if not dec.any():
+                pass  # nobody is decoded: a fixed ego among replayed vehicles
+            elif run.all():
+                delta[:, dec] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx)
             elif run.any():
-                delta[run, :n] = _rollout_step(model, veh[run, :n], vmask[run, :n], _rows(ctx, run), cand.z[run, :n], cfg)
+                rows = run.nonzero()[:, 0]
+                delta[rows[:, None], dec.nonzero()[:, 0]] = _rollout_step(
+                    model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
@@ -321,26 +337,42 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     return torch.stack(out)
 
 
-def _reactive(feats: dict, radius_m: float, scale_m: float) -> int:
-    """How many vehicles react (a prefix: the featurizer orders them by distance to the ego):
-    all without a radius, else those within radius_m of the ego at t = 0 (the ego at least)."""
-    A = feats["veh"].shape[1]
-    if not radius_m:
-        return A
-    d = feats["veh"][0, :, :2].norm(dim=-1) * scale_m  # the ego frame: the ego is at 0
-    return max(1, int((d <= radius_m).sum()))
+def _reactive(feats: dict, fc: Forecast, cand: Candidates, cfg: P2DBMConfig, scale_m: float) -> Any:
+    """-> [A] bool, the vehicles the model moves in the rollouts (the ego always); the others
+    replay their t = 0 forecast. Exact: all of them. reactive_radius_m: those within it of the
+    ego at t = 0. reach_margin_m: those whose t = 0 forecast, in any of its K modes, comes
+    within the margin of any candidate's ego plan at the same step of the horizon."""
+    import torch
+
+    veh = feats["veh"][0]
+    A = veh.shape[0]
+    reacts = torch.ones(A, dtype=torch.bool)
+    if cfg.reactive_radius_m:
+        reacts &= veh[:, :2].norm(dim=-1) * scale_m <= cfg.reactive_radius_m  # the ego frame: the ego is at 0
+    if cfg.reach_margin_m:
+        mean = fc.mean  # [A, K, H, 2+] in each vehicle's t = 0 frame, scaled
+        c, s = torch.cos(veh[:, 2])[:, None, None], torch.sin(veh[:, 2])[:, None, None]
+        x = veh[:, 0, None, None] + c * mean[..., 0] - s * mean[..., 1]
+        y = veh[:, 1, None, None] + s * mean[..., 0] + c * mean[..., 1]
+        T = min(mean.shape[2], cand.plans.shape[1])
+        ego = torch.as_tensor(cand.plans[:, :T, :2], dtype=torch.float32) / scale_m  # [C, T, 2]
+        d = torch.hypot(x[:, :, None, :T] - ego[None, None, :, :, 0], y[:, :, None, :T] - ego[None, None, :, :, 1])
+        reacts &= d.flatten(1).min(1).values * scale_m <= cfg.reach_margin_m  # [A, K, C, T] -> [A]
+    reacts[0] = True
+    return reacts
 
 
-def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig) -> Any:
-    """model.rollout_step over B rollouts, in chunks of cfg.rollout_chunk on cfg.rollout_threads
-    Python threads, each torch op on one thread (see P2DBMConfig.rollout_chunk)."""
+def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig, decode: Any = None) -> Any:
+    """model.rollout_step over B rollouts (only the vehicles `decode`, all if None), in chunks
+    of cfg.rollout_chunk on cfg.rollout_threads Python threads, each torch op on one thread
+    (see P2DBMConfig.rollout_chunk)."""
     import torch
 
     B, chunk = veh.shape[0], cfg.rollout_chunk
     if not chunk or B <= chunk:
-        return model.rollout_step(veh, vmask, ctx, z)
+        return model.rollout_step(veh, vmask, ctx, z, decode)
     parts = [slice(i, i + chunk) for i in range(0, B, chunk)]
-    args = [(veh[p], vmask[p], _rows(ctx, p), z[p]) for p in parts]
+    args = [(veh[p], vmask[p], _rows(ctx, p), z[p], decode) for p in parts]
     if cfg.rollout_threads == 1:
         return torch.cat([model.rollout_step(*a) for a in args])
     threads = torch.get_num_threads()
