@@ -117,8 +117,10 @@ class NaiveModel:
         B = batch["veh"].shape[0]
         return naive_forward(self.model, {k: v.expand(B, *v.shape[1:]) for k, v in batch.items()})
 
-    def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: NaiveContext, z: torch.Tensor) -> torch.Tensor:
-        """As `P2DBM.rollout_step`, by the full naive pass."""
+    def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: NaiveContext, z: torch.Tensor,
+                     decode: torch.Tensor | None = None) -> torch.Tensor:
+        """As `P2DBM.rollout_step`, by the full naive pass (every vehicle decoded, then the
+        rows `decode` picked)."""
         B, A = z.shape
         batch = {k: v.expand(B, *v.shape[1:]) for k, v in ctx.feats.items()}
         valid, off = ctx.valid.expand(B, -1), 0
@@ -127,4 +129,5 @@ class NaiveModel:
             batch[name + "_mask"] = valid[:, off:off + n]
             off += n
         mean = self(dict(batch, veh=veh, veh_mask=vmask)).mean
-        return mean[torch.arange(B)[:, None], torch.arange(A)[None], z, 0]
+        out = mean[torch.arange(B)[:, None], torch.arange(A)[None], z, 0]
+        return out if decode is None else out[:, decode]
