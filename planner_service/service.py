@@ -188,7 +188,7 @@ class PlannerService:
             target.compute_ms = (time.perf_counter() - t0) * 1e3
         try:
             body = wire.encode_target(target)
-            wire.decode_target(body)  # never send what a client would reject
+            wire.check_encoded_target(target, body)  # never send what a client would reject
         except (wire.WireError, TypeError, ValueError) as e:
             return False, wire.encode_error("planner_error", f"invalid Target: {e}", scene.seq)
         return True, body

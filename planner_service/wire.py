@@ -188,8 +188,14 @@ class WireError(ValueError):
         self.message = message
 
 
+_WIRE_DTYPE_STR: dict[np.dtype, str] = {}  # the allowed dtypes -> their dtype.str (filled below)
+
+
 def _pack_array(a: np.ndarray) -> dict[str, Any]:
     a = np.ascontiguousarray(a)
+    s = _WIRE_DTYPE_STR.get(a.dtype)
+    if s is not None:  # msgpack packs a C-contiguous memoryview as bin: the same bytes, one copy less
+        return {"__nd__": True, "dtype": s, "shape": list(a.shape), "data": memoryview(a)}
     return {"__nd__": True, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
@@ -218,6 +224,7 @@ def encode_target(target: Target) -> bytes:
 
 _ALLOWED_DTYPES = {"<f4", "<f8", "|b1", "<i4", "<i8"}
 _DTYPES = {s: np.dtype(s) for s in _ALLOWED_DTYPES}
+_WIRE_DTYPE_STR.update({dt: dt.str for dt in _DTYPES.values()})
 _SCENE_FLOAT_BLOCKS = tuple(BLOCKS) + ("goal",)
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 
@@ -273,7 +280,9 @@ def _materialize(checked: list[tuple[str, np.dtype, list[int], bytes, int]], kw:
     bytes instead of one per array), float32 arrays first and back to back, so that one
     isfinite over that run stands for all of them. Each array starts at a multiple of its
     item size. Returns whether every float32 array is finite."""
-    order = sorted(checked, key=lambda c: c[1] is not _F32)  # stable: float32 first
+    order = [c for c in checked if c[1] is _F32]  # float32 first, each group in field order
+    if len(order) != len(checked):
+        order += [c for c in checked if c[1] is not _F32]
     parts: list[bytes] = []
     offsets: list[int] = []
     off = n_f32 = 0
@@ -288,28 +297,39 @@ def _materialize(checked: list[tuple[str, np.dtype, list[int], bytes, int]], kw:
         if dt is _F32:
             n_f32 += n
     buf = bytearray().join(parts)
-    frombuffer = np.frombuffer
+    ndarray = np.ndarray
     for (name, dt, shape, _, n), o in zip(order, offsets):
-        a = frombuffer(buf, dt, n, o)
-        kw[name] = a if len(shape) == 1 else a.reshape(shape)
-    return bool(np.isfinite(frombuffer(buf, _F32, n_f32)).all()) if n_f32 else True
+        kw[name] = ndarray(shape, dt, buf, o)  # a writable view, already of its shape
+    return bool(np.isfinite(np.frombuffer(buf, _F32, n_f32)).all()) if n_f32 else True
+
+
+_MSGPACK: Any = None
+
+
+def _msgpack() -> Any:
+    """The msgpack module, imported on first use (an import statement per message costs ~0.3 us)."""
+    global _MSGPACK
+    if _MSGPACK is None:
+        import msgpack
+
+        _MSGPACK = msgpack
+    return _MSGPACK
 
 
 def _packb(obj: Any) -> bytes:
-    import msgpack
-
-    return msgpack.packb(obj, use_bin_type=True)
+    return (_MSGPACK or _msgpack()).packb(obj, use_bin_type=True)
 
 
 def _unpack(data: bytes, schema: str) -> dict[str, Any]:
-    import msgpack
-
-    if not isinstance(data, (bytes, bytearray, memoryview)):
+    exact = type(data) is bytes  # noqa: E721 (bytes needs no copy: the common case)
+    if not exact and not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError("bad_payload", "payload must be bytes")
     if len(data) > MAX_PAYLOAD_BYTES:
         raise WireError("too_large", f"payload of {len(data)} bytes > {MAX_PAYLOAD_BYTES}")
+    if not exact:
+        data = bytes(data)
     try:
-        msg = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
+        msg = (_MSGPACK or _msgpack()).unpackb(data, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
     except Exception as e:  # msgpack raises several unrelated types on garbage
         raise WireError("bad_msgpack", f"not valid msgpack ({type(e).__name__})") from None
     if not isinstance(msg, dict):
@@ -442,25 +462,72 @@ def _validate_scene(s: Scene, caps: Caps, f32_finite: bool) -> None:
         raise WireError("bad_field", f"seq {s.seq} must be >= 0")
 
 
+TARGET_MAX_ELEMS = 4096
+"""Elements per array of a Target (and per dimension)."""
+_TARGET_FLOATS = ("x_m", "y_m", "yaw_rad", "speed_mps", "compute_ms")
+_TARGET_ARRAYS = (("mode_values", 1, None), ("plan", 2, 4))
+
+
 def decode_target(data: bytes) -> Target:
     msg = _unpack(data, TARGET_SCHEMA)
-    t = Target(**_decode_fields(msg, _TARGET_PLAN, "target", 4096))
-    validate_target(t)
+    t = Target(**_decode_fields(msg, _TARGET_PLAN, "target", TARGET_MAX_ELEMS))
+    _validate_target_arrays(t)  # the scalars were checked (finite floats) by _decode_fields
     return t
 
 
 def validate_target(t: Target) -> None:
     """Shapes, dtypes and finiteness of a Target's diagnostics (scalars are checked on decode)."""
-    for name, ndim, width in (("mode_values", 1, None), ("plan", 2, 4)):
+    _validate_target_arrays(t)
+    for name in _TARGET_FLOATS:
+        if not math.isfinite(getattr(t, name)):
+            raise WireError("not_finite", f"target.{name}: NaN or inf")
+
+
+def _validate_target_arrays(t: Target) -> None:
+    for name, ndim, width in _TARGET_ARRAYS:
         a = getattr(t, name)
         if not isinstance(a, np.ndarray) or a.dtype.kind != "f" or a.ndim != ndim or (width and a.shape[1] != width):
             want = "[K]" if ndim == 1 else "[T, 4]"
             raise WireError("bad_shape", f"target.{name}: expected float {want}")
-        if not _all_finite(a):
+        if a.size and not _all_finite(a):
             raise WireError("not_finite", f"target.{name}: NaN or inf")
-    for name in ("x_m", "y_m", "yaw_rad", "speed_mps", "compute_ms"):
-        if not math.isfinite(getattr(t, name)):
-            raise WireError("not_finite", f"target.{name}: NaN or inf")
+
+
+_INT_LIMIT = 2**62
+_FLOAT_WIRE = ("<f4", "<f8")
+
+
+def _target_is_plain(t: Target) -> bool:
+    """True if every field of `t` is of a type that decode_target keeps as it is: a str of at
+    most 256 characters, ints within +-2**62 (not bool), finite floats (exactly float), and
+    float32/float64 ndarrays of the right rank, width and size, all finite. encode_target(t)
+    then decodes for certain (see check_encoded_target). False: not known."""
+    d = t.__dict__
+    rid, seq, mode = d["run_id"], d["seq"], d["mode"]
+    if (type(rid) is not str or len(rid) > 256 or type(seq) is not int or type(mode) is not int  # noqa: E721
+            or not -_INT_LIMIT <= seq <= _INT_LIMIT or not -_INT_LIMIT <= mode <= _INT_LIMIT):
+        return False
+    isfinite = math.isfinite
+    for name in _TARGET_FLOATS:
+        v = d[name]
+        if type(v) is not float or not isfinite(v):  # noqa: E721
+            return False
+    for name, ndim, width in _TARGET_ARRAYS:
+        a = d[name]
+        if (type(a) is not np.ndarray or _WIRE_DTYPE_STR.get(a.dtype) not in _FLOAT_WIRE or a.ndim != ndim  # noqa: E721
+                or (width and a.shape[1] != width) or a.size > TARGET_MAX_ELEMS
+                or any(n > TARGET_MAX_ELEMS for n in a.shape) or (a.size and not _all_finite(a))):
+            return False
+    return True
+
+
+def check_encoded_target(t: Target, body: bytes) -> None:
+    """Raise what decode_target(body) raises, for body = encode_target(t): the sender's check
+    that a client will accept it. A plain Target (`_target_is_plain`: the usual planner's
+    answer) needs no decode, since encode_target writes every field as it is and the
+    decoder accepts those types and values unchanged; anything else is decoded."""
+    if not _target_is_plain(t):
+        decode_target(body)
 
 
 # ---- error replies: {schema, code, message}, sent with Query.reply_err ----

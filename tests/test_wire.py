@@ -78,3 +78,52 @@ def test_pedestrian_columns_are_the_first_vehicle_columns():
     """Planners stack pedestrians under vehicles (planners/heuristic.py) and index both by name."""
     assert wire.VEHICLE_COLUMNS[: len(wire.PEDESTRIAN_COLUMNS)] == wire.PEDESTRIAN_COLUMNS
     assert wire.cols("pedestrians", "x_m", "width_m") == wire.cols("vehicles", "x_m", "width_m") == [0, 5]
+
+
+def _target_cases():
+    f4 = np.float32
+    base = dict(run_id="r", seq=3, x_m=1.0, y_m=0.5, yaw_rad=0.1, speed_mps=8.0, mode=2,
+                mode_values=np.ones(6, f4), plan=np.zeros((8, 4), f4), compute_ms=0.2)
+    odd = {
+        "run_id": ["", "x" * 256, "x" * 257],
+        "seq": [0, 2**62, 2**62 + 1, True, 3.0],
+        "x_m": [2, float("nan"), float("inf"), True, np.float32(1.5), np.float64(1.5)],
+        "mode": [-1, False, 2.0],
+        "mode_values": [np.zeros(0, f4), np.ones(6, np.float64), np.ones(6, ">f4"), np.ones(6, np.float16),
+                        np.ones(6, np.int32), np.ones((2, 3), f4), np.array([1, np.nan], f4), np.ones(4097, f4),
+                        np.ones(4096, f4), np.ones(12, f4)[::2]],
+        "plan": [np.zeros((0, 4), f4), np.zeros((8, 3), f4), np.zeros(4, f4), np.zeros((1025, 4), f4),
+                 np.zeros((1024, 4), f4), np.full((2, 4), np.inf, f4), np.zeros((2, 4, 1), f4)],
+        "compute_ms": [0.0, float("-inf"), 3],
+    }
+    yield base
+    for k, vs in odd.items():
+        for v in vs:
+            yield dict(base, **{k: v})
+
+
+def test_the_senders_target_check_agrees_with_decoding_the_bytes():
+    """check_encoded_target (the service's check before it replies) raises exactly what
+    decode_target of the encoded bytes raises, with or without its shortcut for plain targets."""
+    plain = 0
+    for kw in _target_cases():
+        t = wire.Target(**kw)
+        try:
+            body = wire.encode_target(t)
+        except (TypeError, ValueError):
+            continue
+        try:
+            wire.decode_target(body)
+            want = None
+        except wire.WireError as e:
+            want = (e.code, e.message)
+        try:
+            wire.check_encoded_target(t, body)
+            got = None
+        except wire.WireError as e:
+            got = (e.code, e.message)
+        assert got == want, kw
+        if wire._target_is_plain(t):
+            plain += 1
+            assert want is None, kw  # the shortcut is taken only where decoding succeeds
+    assert plain >= 8
