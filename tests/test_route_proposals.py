@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from planner_service import kinematics as kin
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, trace_lane,
                                                       next_lane_toward, route_proposals, smooth_route, stop_before,
                                                       track_path)
 
@@ -155,9 +155,9 @@ def test_the_stop_cap_brakes_no_harder_than_the_ego_can():
 
 def test_the_lane_trace_reports_a_junction_ahead():
     road = two_lanes()
-    lane, at_junction = current_lane(road, with_end=True)
+    lane, at_junction = trace_lane(road)
     assert len(lane) > 2 and not at_junction
     road = road.copy()
     road[(road[:, 0] > 30.0), 4] = 1.0  # the road is a junction from x = 30 m on
-    lane, at_junction = current_lane(road, with_end=True)
+    lane, at_junction = trace_lane(road)
     assert at_junction and lane[-1, 0] < 30.0

@@ -34,8 +34,8 @@ from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane,
-                                                      next_lane_toward, route_proposals, smooth_route)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane, next_lane_toward,
+                                                      route_proposals, smooth_route, trace_lane)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -235,7 +235,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
             road = scene.road[scene.road_mask]
-            lane, at_junction = current_lane(road, with_end=True)
+            lane, at_junction = trace_lane(road)
             ahead = max(v0 * T * step_s, 20.0)
             if leaves_lane(route, lane, ahead):
                 keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))

@@ -222,16 +222,21 @@ def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
     return out
 
 
-def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0, with_end: bool = False) -> Any:
+def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> np.ndarray:
+    """The centreline [n, 2] of the lane the ego is in (`trace_lane`'s, without how it ends)."""
+    return trace_lane(road, length_m, step_max_m)[0]
+
+
+def trace_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> tuple[np.ndarray, bool]:
     """The centreline [n, 2] of the lane the ego is in, traced forwards through the road
     points (ego frame, metres; road [R, 8+] x, y, yaw, lane_width, in_junction, ...): from the
     lane point nearest the ego, repeatedly the nearest point ahead that lies on the current
     heading's line (within a third of a lane) with about the same heading. The trace stops at
     a junction (the lanes through it overlap) or where no point continues the lane; an empty
-    array if the ego is in no lane or in a junction. with_end: -> (centreline, whether the
-    trace stopped at a junction, i.e. the lane goes on through it)."""
+    array if the ego is in no lane or in a junction. -> (centreline, whether the trace stopped
+    at a junction, i.e. the lane goes on through it)."""
     if len(road) == 0:
-        return (np.zeros((0, 2)), False) if with_end else np.zeros((0, 2))
+        return np.zeros((0, 2)), False
     xy, yaw, width, junction = road[:, :2].astype(np.float64), road[:, 2], road[:, 3], road[:, 4] > 0.5
     c, s = np.cos(yaw), np.sin(yaw)
     lat = -s * (0 - xy[:, 0]) + c * (0 - xy[:, 1])  # the ego's offset from each point's line
@@ -239,7 +244,7 @@ def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6
     dy = np.abs((yaw + np.pi) % (2 * np.pi) - np.pi)
     here = (np.abs(lat) < width / 2) & (np.abs(along) < step_max_m) & (dy < 0.6) & ~junction
     if not here.any():
-        return (np.zeros((0, 2)), False) if with_end else np.zeros((0, 2))
+        return np.zeros((0, 2)), False
     i = int(np.flatnonzero(here)[np.argmin(np.abs(along[here]) + np.abs(lat[here]))])
     p, h = xy[i] + along[i] * np.array([c[i], s[i]]), float(yaw[i])  # the lane centre beside the ego
     pts, total, at_junction = [p], 0.0, False
@@ -259,7 +264,7 @@ def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6
         total += float(np.hypot(*(xy[j] - p)))
         p, h = xy[j], float(yaw[j])
         pts.append(p)
-    return (np.asarray(pts), at_junction) if with_end else np.asarray(pts)
+    return np.asarray(pts), at_junction
 
 
 def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m: float = 1.0) -> bool:
