@@ -77,6 +77,10 @@ class PlannerService:
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._token: Any = None
+        # the reply's key and encoding as zenoh objects, parsed once in start() (str until then)
+        self._reply_key: Any = self.plan_key
+        self._reply_encoding: Any = wire.TARGET_ENCODING
+        self._scene_encoding: Any = wire.SCENE_ENCODING
         # requests, errors, inline: counted on zenoh's receive thread and on the workers, so only
         # through `_count` (`+=` on a Counter reads, then writes: two threads can lose a count)
         self.counts = collections.Counter()
@@ -197,6 +201,9 @@ class PlannerService:
     def start(self, session: Any) -> None:
         import zenoh
 
+        self._reply_key = zenoh.KeyExpr(self.plan_key)
+        self._reply_encoding = zenoh.Encoding(wire.TARGET_ENCODING)
+        self._scene_encoding = zenoh.Encoding(wire.SCENE_ENCODING)
         self._entities.append(session.declare_queryable(self.info_key, self._on_info, complete=True))
         # the plan callback only enqueues (never blocks), so it runs on zenoh's own receive
         # thread: one Python thread hand-off per request instead of two
@@ -240,7 +247,11 @@ class PlannerService:
         fast planner whose lock is free and nothing is queued) or hand over to a worker."""
         try:
             payload = query.payload.to_bytes() if query.payload is not None else None
-            encoding = str(query.encoding) if query.encoding is not None else ""
+            encoding = query.encoding
+            # the usual request: an Encoding equal to scene/1's (equal objects print the same);
+            # any other is compared as text, as before
+            encoding = wire.SCENE_ENCODING if encoding == self._scene_encoding else (
+                str(encoding) if encoding is not None else "")
             self._count("requests")
             scene = self._decode(payload, encoding)
             if not isinstance(scene, wire.Scene):
@@ -269,7 +280,7 @@ class PlannerService:
         try:
             with query:
                 if ok:  # express: not held back for batching
-                    query.reply(self.plan_key, body, encoding=wire.TARGET_ENCODING, express=True)
+                    query.reply(self._reply_key, body, encoding=self._reply_encoding, express=True)
                 else:
                     query.reply_err(body, encoding=wire.ERROR_ENCODING)
         except Exception as e:  # e.g. the client gave up; keep serving
