@@ -215,11 +215,85 @@ def _to_wire(obj: Any) -> dict[str, Any]:
 
 
 def encode_scene(scene: Scene) -> bytes:
-    return _packb({"schema": SCENE_SCHEMA, **_to_wire(scene)})
+    return _pack_fast(scene, SCENE_SCHEMA) or _packb({"schema": SCENE_SCHEMA, **_to_wire(scene)})
 
 
 def encode_target(target: Target) -> bytes:
-    return _packb({"schema": TARGET_SCHEMA, **_to_wire(target)})
+    return _pack_fast(target, TARGET_SCHEMA) or _packb({"schema": TARGET_SCHEMA, **_to_wire(target)})
+
+
+_PLAIN_SCALARS = frozenset((str, int, float, bool, type(None)))
+_ARRAY_HEADS: dict[tuple[str, tuple[int, ...]], bytes] = {}  # (dtype, shape) -> packed map up to the data
+_MAX_ARRAY_HEADS = 1024
+_FAST_HEADS: dict[tuple[type, str], bytes] = {}  # (class, schema) -> the packed map header and schema entry
+
+
+def _pack_fast(obj: Any, schema: str) -> bytes | None:
+    """The bytes of _packb({"schema": schema, **_to_wire(obj)}), built without the
+    intermediate maps: each array's map up to its data is packed once per (dtype, shape)
+    and reused, its data is the array's own memory; each run of scalar fields is packed as
+    one list [name, value, ...] whose list header is cut off (msgpack is context-free: these
+    are the bytes of the same entries in a map). None (take the general path) unless every
+    field is an ndarray of an allowed dtype or a str, int, float, bool or None."""
+    cls = type(obj)
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        return None
+    packb = (_MSGPACK or _msgpack()).packb
+    head = _FAST_HEADS.get((cls, schema))
+    if head is None:
+        head = _FAST_HEADS[(cls, schema)] = (
+            (_MSGPACK or _msgpack()).Packer().pack_map_header(len(names) + 1) + _packb("schema") + _packb(schema))
+    d = obj.__dict__
+    parts: list[Any] = [head]
+    append = parts.append
+    run: list[Any] = []  # the pending scalar entries, name, value, name, value, ...
+    heads = _ARRAY_HEADS
+    plain = _PLAIN_SCALARS
+    ndarray = np.ndarray
+    try:
+        for name in names:
+            v = d[name]
+            t = type(v)
+            if t is ndarray:
+                a = np.ascontiguousarray(v)
+                dts = _WIRE_DTYPE_STR.get(a.dtype)
+                if dts is None:
+                    return None
+                if run:
+                    append(packb(run, use_bin_type=True)[1 if len(run) < 16 else 3:])
+                    run = []
+                k = (dts, a.shape)
+                h = heads.get(k)
+                if h is None:
+                    n = a.nbytes
+                    h = _packb({"__nd__": True, "dtype": dts, "shape": list(a.shape), "data": bytes(n)})
+                    h = h[:len(h) - n]  # the array's map up to its data
+                    if len(heads) < _MAX_ARRAY_HEADS:
+                        heads[k] = h
+                append(_PACKED_NAMES.get(name) or _packed_name(name))
+                append(h)
+                append(memoryview(a))
+            elif t in plain:
+                run.append(name)
+                run.append(v)
+            else:
+                return None
+        if run:
+            append(packb(run, use_bin_type=True)[1 if len(run) < 16 else 3:])
+    except Exception:  # e.g. an int out of msgpack's range: the general path raises it
+        return None
+    return b"".join(parts)
+
+
+_PACKED_NAMES: dict[str, bytes] = {}
+
+
+def _packed_name(name: str) -> bytes:
+    b = _PACKED_NAMES.get(name)
+    if b is None:
+        b = _PACKED_NAMES[name] = _packb(name)
+    return b
 
 
 _ALLOWED_DTYPES = {"<f4", "<f8", "|b1", "<i4", "<i8"}

@@ -127,3 +127,35 @@ def test_the_senders_target_check_agrees_with_decoding_the_bytes():
             plain += 1
             assert want is None, kw  # the shortcut is taken only where decoding succeeds
     assert plain >= 8
+
+
+def test_the_fast_encoder_writes_the_general_encoders_bytes():
+    """encode_scene / encode_target build the bytes without the intermediate maps where every
+    field is plain; the bytes are those of packing the maps, and anything else takes that path."""
+    def general(obj, schema):
+        return wire._packb({"schema": schema, **wire._to_wire(obj)})
+
+    for seed, (veh, road) in enumerate(((1, 1), (5, 40), (50, 1000), (100, 1024))):
+        s = synthetic_scene(f"r{seed}", seq=seed, seed=seed, vehicles=veh, road=road)
+        assert wire.encode_scene(s) == general(s, wire.SCENE_SCHEMA)
+        s.road = np.asfortranarray(s.road)  # not C-contiguous
+        s.scenario = "x" * 300
+        assert wire.encode_scene(s) == general(s, wire.SCENE_SCHEMA)
+    s = synthetic_scene("odd", seq=1)
+    for name, value in (("goal", np.zeros(3, ">f8")), ("road_mask", s.road_mask.astype(np.uint8))):
+        odd = wire.Scene(**dict(s.__dict__, **{name: value}))
+        assert wire._pack_fast(odd, wire.SCENE_SCHEMA) is None
+        assert wire.encode_scene(odd) == general(odd, wire.SCENE_SCHEMA)
+    odd = wire.Scene(**dict(s.__dict__, seed=np.int64(3)))  # msgpack cannot pack it: the same error
+    assert wire._pack_fast(odd, wire.SCENE_SCHEMA) is None
+    with pytest.raises(TypeError):
+        wire.encode_scene(odd)
+    for kw in _target_cases():
+        t = wire.Target(**kw)
+        try:
+            want = general(t, wire.TARGET_SCHEMA)
+        except (TypeError, ValueError):
+            continue
+        assert wire.encode_target(t) == want, kw
+    with pytest.raises(OverflowError):
+        wire.encode_target(wire.Target("r", 2**64, 0.0, 0.0, 0.0, 0.0))
