@@ -62,9 +62,10 @@ class StubModel:
         mean[:, 0, :, :, 3] = dv[:, :, None]
         return Prediction(mean, torch.ones_like(mean), torch.zeros(B, A, K))
 
-    def rollout_step(self, veh, vmask, ctx, z):
+    def rollout_step(self, veh, vmask, ctx, z, decode=None):
         mean = self({"veh": veh}).mean
-        return mean[torch.arange(len(z))[:, None], torch.arange(z.shape[1])[None], z, 0]
+        out = mean[torch.arange(len(z))[:, None], torch.arange(z.shape[1])[None], z, 0]
+        return out if decode is None else out[:, decode]
 
 
 def search(model, cfg):
