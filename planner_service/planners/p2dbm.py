@@ -583,9 +583,19 @@ ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
 file wins the merges and loses the roundabouts and the yield."""
 
 
+# p2dbm_rf at the paper's N = 8 samples per candidate (the benchmark's N = 4 costs it crashes),
+# made affordable by the reach approximation (issue 8: the chosen candidate the exact one's on
+# 32/32 recorded searches, p2dbm_route's dev outcomes all unchanged) and exact chunked passes.
+# Chosen on dev seeds 110-119, all ten scenarios: 82/100 against N = 4's 69/100
+# (results/exp/s6_rf_n8r10, s6_rf_base).
+ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16}
+
+
 @register("p2dbm_rf")
 def _p2dbm_rf(**kw: Any) -> Planner:
     """The paper's planner (the K learned ego modes, the reactive learned others) on the
     route-frame checkpoint: its ego modes are expressed along the route (ModelConfig
-    ego_route_frame), so they follow it; see the README's route-aware model section."""
-    return P2DBMPlanner(**{"checkpoint": ROUTEFRAME_CHECKPOINT, "name": "p2dbm_rf", **BENCHMARK, **kw})
+    ego_route_frame), so they follow it; see the README's route-aware model section. N = 8
+    (the paper's), replan every 0.5 s, vehicles out of the ego's reach replay their forecast."""
+    return P2DBMPlanner(**{"checkpoint": ROUTEFRAME_CHECKPOINT, "name": "p2dbm_rf", **BENCHMARK,
+                           **ROUTEFRAME_SETTINGS, **kw})
