@@ -310,14 +310,14 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             # `nxt` below overwrites it), nor are the vehicles that replay their forecast
             dec = reacts.clone()
             dec[0] = dec[0] & ~bool(cand.is_fixed[run].all())
-            idx = None if dec.all() else dec.nonzero()[:, 0]
-            if not dec.any():
-                pass  # nobody is decoded: a fixed ego among replayed vehicles
+            cols = dec.nonzero()[:, 0]
+            idx = None if dec.all() else cols
+            if not len(cols) or not run.any():
+                pass  # nothing to decode (a fixed ego among replayed vehicles) or nothing running
             elif run.all():
-                delta[:, dec] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx)
-            elif run.any():
-                rows = run.nonzero()[:, 0]
-                delta[rows[:, None], dec.nonzero()[:, 0]] = _rollout_step(
+                delta[:, cols] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx)
+            else:
+                delta[run.nonzero()[:, 0][:, None], cols] = _rollout_step(
                     model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
@@ -350,14 +350,14 @@ def _reactive(feats: dict, fc: Forecast, cand: Candidates, cfg: P2DBMConfig, sca
     if cfg.reactive_radius_m:
         reacts &= veh[:, :2].norm(dim=-1) * scale_m <= cfg.reactive_radius_m  # the ego frame: the ego is at 0
     if cfg.reach_margin_m:
-        mean = fc.mean  # [A, K, H, 2+] in each vehicle's t = 0 frame, scaled
-        c, s = torch.cos(veh[:, 2])[:, None, None], torch.sin(veh[:, 2])[:, None, None]
-        x = veh[:, 0, None, None] + c * mean[..., 0] - s * mean[..., 1]
-        y = veh[:, 1, None, None] + s * mean[..., 0] + c * mean[..., 1]
+        from planner_service.model.geometry import from_frame
+
+        mean = fc.mean  # [A, K, H, 4] in each vehicle's t = 0 frame, scaled
+        xy, _ = from_frame(mean[..., :2], mean[..., 2], veh[:, None, None, :2], veh[:, None, None, 2])  # the ego frame
         T = min(mean.shape[2], cand.plans.shape[1])
         ego = torch.as_tensor(cand.plans[:, :T, :2], dtype=torch.float32) / scale_m  # [C, T, 2]
-        d = torch.hypot(x[:, :, None, :T] - ego[None, None, :, :, 0], y[:, :, None, :T] - ego[None, None, :, :, 1])
-        reacts &= d.flatten(1).min(1).values * scale_m <= cfg.reach_margin_m  # [A, K, C, T] -> [A]
+        d = (xy[:, :, None, :T] - ego[None, None]).norm(dim=-1)  # [A, K, C, T]
+        reacts &= d.flatten(1).min(1).values * scale_m <= cfg.reach_margin_m
     reacts[0] = True
     return reacts
 
