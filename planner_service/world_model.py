@@ -17,6 +17,8 @@ from typing import Any
 
 import torch
 
+from planner_service.wire import ROAD_COLUMNS
+
 
 @dataclass(frozen=True)
 class RewardConfig:
@@ -50,6 +52,11 @@ class RewardConfig:
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     ped_margin_m: float = 0.0
     offroad_margin_m: float = 0.5
+    limit_from_road: bool = False
+    """Ours (False = the paper's rollouts, where every state keeps the speed limit of t = 0):
+    the speed term's limit is the one of the road point nearest to the ego's rolled-out
+    position. An ego on a 80 km/h ramp that leads into a 40 km/h zone then sees that driving
+    on at 80 km/h into the zone scores worse, instead of being rewarded for it all horizon long."""
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
     lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
     did not, and a short-trained model proposes some corner-cutting ego modes)."""
@@ -109,7 +116,7 @@ def lane_deviation_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.
 
 def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
     """How far [B] the ego centre lies outside the lane of its nearest road point (<= 0 on the
-    lane). road [R, 4] = x_m, y_m, yaw_rad, lane_width_m (fixed over the replan); 0 if R = 0.
+    lane). road [R, 5] = `road_tensor` (fixed over the replan); 0 if R = 0.
     The lateral offset is measured across the point's heading (points are 4 m apart)."""
     if road.shape[0] == 0:
         return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
@@ -123,10 +130,17 @@ def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
     return outside.min(-1).values
 
 
+def road_tensor(scene: Any) -> torch.Tensor:
+    """The scene's valid road points as the reward reads them: [R, 5] = x_m, y_m, yaw_rad,
+    lane_width_m, speed_limit_mps."""
+    road = scene.road[scene.road_mask]
+    return torch.as_tensor(road[:, [0, 1, 2, 3, ROAD_COLUMNS.index("speed_limit_mps")]].astype("float32"))
+
+
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
                 cfg: RewardConfig, road: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """Reward of a new state. -> (reward [B] without the collision term, collided [B] (a
-    collision, or off the road when `road` [R, 4] is given), terms)."""
+    collision, or off the road when `road` [R, 5] (`road_tensor`) is given), terms)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
     ego = boxes[:, :1]
@@ -146,7 +160,10 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
-    v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
+    if cfg.limit_from_road and road is not None and road.shape[0]:
+        v_lim = road[torch.cdist(m[:, 0, :2], road[:, :2]).argmin(-1), 4].clamp_min(1.0)
+    else:
+        v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
     r_speed = 1.0 - (v - v_lim).abs() / v_lim
     r_lane = 1.0 - lane_deviation_m(m[:, 0, :2], route_xy_m).abs() / cfg.lane_norm_m
     reward = cfg.speed * r_speed + cfg.lane * r_lane
@@ -215,7 +232,7 @@ class Judge:
     state veh [B, A, 7] at step t (its time is (t + 1) * step_s): collided, and the reward."""
 
     route_xy_m: torch.Tensor  # [Q, 2]
-    road: torch.Tensor  # [R, 4] x_m, y_m, yaw_rad, lane_width_m
+    road: torch.Tensor  # [R, 5] `road_tensor`
     peds_m: torch.Tensor | None  # [P, 6] or None
     scale: float
     step_s: float
@@ -225,7 +242,7 @@ class Judge:
     def of(cls, scene: Any, scale: float, step_s: float, rc: RewardConfig) -> "Judge":
         peds = scene.pedestrians[scene.pedestrians_mask]
         return cls(torch.as_tensor(scene.route[scene.route_mask, :2].astype("float32")),
-                   torch.as_tensor(scene.road[scene.road_mask][:, :4].astype("float32")),
+                   road_tensor(scene),
                    torch.as_tensor(peds.astype("float32")) if len(peds) else None, scale, step_s, rc)
 
     def _peds(self, prev: torch.Tensor, veh: torch.Tensor, t: int) -> torch.Tensor:

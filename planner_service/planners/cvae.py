@@ -82,7 +82,7 @@ class CVAEPlanner(P2DBMPlanner):
         latent), the ego latents' trajectories [K, H, 4] (metres, ego frame: x, y, yaw, speed))."""
         torch = self._torch
         from planner_service.model.features import featurize, to_tensors
-        from planner_service.world_model import advance, boxes_overlap, step_reward
+        from planner_service.world_model import advance, boxes_overlap, road_tensor, step_reward
 
         fc, rc, cfg = self.model.fc, self.reward, self.cfg
         scale = fc.scale_m
@@ -102,7 +102,7 @@ class CVAEPlanner(P2DBMPlanner):
             vmask = f["veh_mask"].expand(B, -1)
             veh = f["veh"].expand(B, -1, -1).clone()
             route_xy = torch.as_tensor(scene.route[scene.route_mask, :2].astype(np.float32))
-            road = torch.as_tensor(scene.road[scene.road_mask][:, :4].astype(np.float32))
+            road = road_tensor(scene)
             p = scene.pedestrians[scene.pedestrians_mask]
             peds = torch.as_tensor(p.astype(np.float32)) if len(p) else None
             ret = torch.zeros(B)
