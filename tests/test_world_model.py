@@ -78,3 +78,23 @@ def test_the_closing_buffer_grows_with_a_faster_follower():
     veh[0, 0, 3], veh[1, 0, 3] = 3.0 / scale, 9.0 / scale  # a slow ego (closing at 7 m/s) / a matched one (1 m/s)
     _, coll, _ = step_reward(veh, torch.ones(2, 2, dtype=torch.bool), route, scale, RewardConfig(front_closing_s=1.0))
     assert coll.tolist() == [True, False]
+
+
+def test_limit_from_road_reads_the_lane_the_rolled_out_ego_is_on():
+    """A 20 m/s lane (x < 40 m) runs into a 10 m/s zone: an ego at 20 m/s in the zone is at
+    the limit by the t = 0 attribute, and twice the limit by the road's."""
+    from planner_service.world_model import offroad_m
+
+    route = torch.tensor([[float(x), 0.0] for x in range(0, 80, 2)])
+    road = torch.tensor([[float(x), 0.0, 0.0, 3.5, 20.0 if x < 40 else 10.0] for x in range(0, 80, 4)])
+    scale = 50.0
+    veh = torch.zeros(2, 1, 7)
+    veh[:, 0, 4], veh[:, 0, 5], veh[:, 0, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
+    veh[:, 0, 3] = 20.0 / scale
+    veh[0, 0, 0], veh[1, 0, 0] = 20.0 / scale, 60.0 / scale  # before and in the zone
+    mask = torch.ones(2, 1, dtype=torch.bool)
+    _, _, paper = step_reward(veh, mask, route, scale, RewardConfig(), road)
+    _, coll, ours = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True), road)
+    assert torch.allclose(paper["speed"], torch.ones(2))
+    assert torch.allclose(ours["speed"], torch.tensor([1.0, 0.0]))  # 1 - |20 - 10| / 10
+    assert not coll.any() and (offroad_m(veh[:, 0, :2] * scale, road) < 0).all()  # the fifth column is not a width
