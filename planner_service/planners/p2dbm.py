@@ -587,8 +587,11 @@ file wins the merges and loses the roundabouts and the yield."""
 # made affordable by the reach approximation (issue 8: the chosen candidate the exact one's on
 # 32/32 recorded searches, p2dbm_route's dev outcomes all unchanged) and exact chunked passes.
 # Chosen on dev seeds 110-119, all ten scenarios: 82/100 against N = 4's 69/100
-# (results/exp/s6_rf_n8r10, s6_rf_base).
-ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16}
+# (results/exp/s6_rf_n8r10, s6_rf_base). The speed term reads the limit of the lane the
+# rolled-out ego is on (RewardConfig.limit_from_road; session 7): 86/100 against 82/100 on the
+# same episodes (results/exp/s7_rf_limit), onramp_then_drop 8/10 against 2/10 (its ego left an
+# 80 km/h ramp for a 40 km/h zone at 18 m/s: every rollout was paid for the ramp's limit).
+ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16, "limit_from_road": True}
 
 
 @register("p2dbm_rf")
