@@ -7,6 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 OUT=${OUT:-results/benchmark}
+mkdir -p "$OUT"
 SEEDS=${SEEDS:-0-19}
 planners=("$@")
 [ ${#planners[@]} -gt 0 ] || planners=(p2dbm_route p2dbm open_loop cvae)
