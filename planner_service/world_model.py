@@ -57,6 +57,10 @@ class RewardConfig:
     the speed term's limit is the one of the road point nearest to the ego's rolled-out
     position. An ego on a 80 km/h ramp that leads into a 40 km/h zone then sees that driving
     on at 80 km/h into the zone scores worse, instead of being rewarded for it all horizon long."""
+    limit_heading_deg: float = 0.0
+    """With limit_from_road: only road points heading within this angle of the ego count (0 =
+    any point), so that in a junction the limit is the one of the ego's own movement and not of
+    a crossing lane's nearer point."""
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
     lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
     did not, and a short-trained model proposes some corner-cutting ego modes)."""
@@ -161,7 +165,11 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
     if cfg.limit_from_road and road is not None and road.shape[0]:
-        v_lim = road[torch.cdist(m[:, 0, :2], road[:, :2]).argmin(-1), 4].clamp_min(1.0)
+        d = torch.cdist(m[:, 0, :2], road[:, :2])  # [B, R]
+        if cfg.limit_heading_deg:
+            off = torch.cos(road[None, :, 2] - m[:, :1, 2]) < math.cos(math.radians(cfg.limit_heading_deg))
+            d = d + off * 1e6  # a point of another heading only where none is aligned
+        v_lim = road[d.argmin(-1), 4].clamp_min(1.0)
     else:
         v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
     r_speed = 1.0 - (v - v_lim).abs() / v_lim

@@ -98,3 +98,19 @@ def test_limit_from_road_reads_the_lane_the_rolled_out_ego_is_on():
     assert torch.allclose(paper["speed"], torch.ones(2))
     assert torch.allclose(ours["speed"], torch.tensor([1.0, 0.0]))  # 1 - |20 - 10| / 10
     assert not coll.any() and (offroad_m(veh[:, 0, :2] * scale, road) < 0).all()  # the fifth column is not a width
+
+
+def test_limit_heading_deg_skips_a_crossing_lane_nearer_to_the_ego():
+    """In a junction a crossing lane's point (heading +y, 5 m/s) lies nearer to the ego than
+    its own lane's (heading +x, 12 m/s): with the heading test the ego's own limit counts."""
+    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
+    road = torch.tensor([[10.3, 0.0, math.pi / 2, 3.5, 5.0], [8.0, 0.0, 0.0, 3.5, 12.0]])
+    scale = 50.0
+    veh = torch.zeros(1, 1, 7)
+    veh[:, 0, 4], veh[:, 0, 5], veh[:, 0, 6] = 4.5 / scale, 1.8 / scale, 12.0 / scale
+    veh[0, 0, 0], veh[0, 0, 3] = 10.0 / scale, 12.0 / scale
+    mask = torch.ones(1, 1, dtype=torch.bool)
+    _, _, any_heading = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True), road)
+    _, _, aligned = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True, limit_heading_deg=45), road)
+    assert torch.allclose(any_heading["speed"], torch.tensor([1.0 - 7.0 / 5.0]))
+    assert torch.allclose(aligned["speed"], torch.ones(1))
