@@ -14,10 +14,9 @@ float32 ones (metres)."""
 from __future__ import annotations
 
 import argparse
-import time
-
 import copy
 import sys
+import time
 from pathlib import Path
 
 import numpy as np

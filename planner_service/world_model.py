@@ -52,6 +52,9 @@ class RewardConfig:
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     ped_margin_m: float = 0.0
     offroad_margin_m: float = 0.5
+    """Our addition (not in the paper): a rollout whose ego centre is this far outside every
+    lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
+    did not, and a short-trained model proposes some corner-cutting ego modes)."""
     limit_from_road: bool = False
     """Ours (False = the paper's rollouts, where every state keeps the speed limit of t = 0):
     the speed term's limit is the one of the road point nearest to the ego's rolled-out
@@ -61,9 +64,6 @@ class RewardConfig:
     """With limit_from_road: only road points heading within this angle of the ego count (0 =
     any point), so that in a junction the limit is the one of the ego's own movement and not of
     a crossing lane's nearer point."""
-    """Our addition (not in the paper): a rollout whose ego centre is this far outside every
-    lane counts like a collision (the bridge ends such episodes as `offroad`; CARLA's merges
-    did not, and a short-trained model proposes some corner-cutting ego modes)."""
 
     def __post_init__(self) -> None:
         if self.ped_substeps < 1:
