@@ -241,3 +241,43 @@ def test_the_p2dbm_planner_plans_with_a_route_frame_checkpoint(tmp_path):
     t = pl.plan(s)
     assert np.isfinite([t.x_m, t.y_m, t.yaw_rad, t.speed_mps]).all() and np.isfinite(t.mode_values).all()
     assert np.allclose(t.plan[0, :2], [t.x_m, t.y_m])
+
+
+def _lane_change_scene(route_y: float):
+    """A straight two-lane road along +x (lanes at y = 0 and 3.5), the ego at 8 m/s in the
+    right lane, its route blending into the lane at y = route_y within 30 m."""
+    from planner_service.wire import CAPS, empty_scene
+
+    s = empty_scene("lanes", 0, CAPS)
+    s.vehicles[0] = (0.0, 0.0, 0.0, 8.0, 4.5, 1.8, 13.9)
+    s.vehicles_mask[0], s.vehicle_ids[0] = True, 0
+    xs = np.arange(-40.0, 120.0, 4.0)
+    for lane, y in enumerate((0.0, 3.5)):
+        rows = slice(lane * len(xs), (lane + 1) * len(xs))
+        s.road[rows, 0], s.road[rows, 1], s.road[rows, 3], s.road[rows, 7] = xs, y, 3.5, 13.9
+        s.road_mask[rows] = True
+    q = np.arange(0.0, 100.0, 2.0)
+    s.route[: len(q), 0], s.route[: len(q), 1], s.route[: len(q), 3] = q, route_y * np.clip(q / 30.0, 0, 1), 3.5
+    s.route_mask[: len(q)] = True
+    s.goal[:] = (100.0, route_y, 0.0)
+    s.ego_world[:] = (0.0, 0.0, 0.0, 8.0)
+    return s
+
+
+def test_lane_modes_add_the_learned_modes_along_the_own_lane_where_the_route_leaves_it():
+    """p2dbm_rf with lane_modes: where the route changes lanes, the search scores the K learned
+    modes twice (2K candidates): with the route, whose modes end in the route's lane, and with
+    the ego's own lane as their route, whose modes stay in it; where the route keeps the lane,
+    the K modes once."""
+    from planner_service import planners
+
+    pl = planners.make("p2dbm_rf", samples=2, plan_steps=4, lane_modes=True)
+    K = pl.model.cfg.modes
+    pl.reset("lanes", 0)
+    _, values, plans = pl.search(_lane_change_scene(3.5))
+    assert values.shape == (2 * K,) and plans.shape[0] == 2 * K and np.isfinite(values).all()
+    route_end, lane_end = plans[:K, -1, 1], plans[K:, -1, 1]  # y at the horizon, metres
+    assert np.median(route_end) > 2.0 and np.median(np.abs(lane_end)) < 1.0, (route_end, lane_end)
+    pl.reset("lanes", 0)
+    _, values, _ = pl.search(_lane_change_scene(0.0))
+    assert values.shape == (K,)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from planner_service import kinematics as kin
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, trace_lane,
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, own_lane_route, trace_lane,
                                                       next_lane_toward, route_proposals, smooth_route, stop_before,
                                                       track_path)
 
@@ -81,6 +81,20 @@ def test_a_route_across_two_lanes_gets_the_lane_next_to_the_ego_on_its_side():
     assert len(next_lane_toward(stay, lane, 3.5, 40.0)) == 0
     p = route_proposals(nxt, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))[0]
     assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] + 3.5) < 1e-6  # a smooth change into that lane
+
+
+def test_own_lane_route_is_the_traced_lane_where_the_route_leaves_it():
+    road = two_lanes()
+    ahead = np.arange(0.0, 100.0, 2.0)
+    width = np.full_like(ahead, 3.5)
+    change = np.stack([ahead, np.clip(ahead / 30.0, 0, 1) * 3.5, np.zeros_like(ahead), width], 1)
+    rows = own_lane_route(change, road, 20.0)
+    assert rows is not None and rows.shape[1] == 4 and rows[-1, 0] >= 75.0
+    assert np.allclose(rows[:, 1], 0.0) and np.allclose(rows[:, 2], 0.0) and np.allclose(rows[:, 3], 3.5)
+    assert np.allclose(np.diff(rows[:, 0]), 2.0)  # the route's spacing
+    stay = np.stack([ahead, np.zeros_like(ahead), np.zeros_like(ahead), width], 1)
+    assert own_lane_route(stay, road, 20.0) is None
+    assert own_lane_route(change, road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]), 20.0) is None  # no lane
 
 
 def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_bends():

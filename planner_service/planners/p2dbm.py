@@ -34,8 +34,9 @@ from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane, next_lane_toward,
-                                                      route_proposals, smooth_route, trace_lane)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane,
+                                                      next_lane_toward, own_lane_route, route_proposals,
+                                                      smooth_route, trace_lane)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -85,6 +86,11 @@ class P2DBMConfig:
     forecast (any of its K modes) never comes within this distance of any candidate's ego plan
     at the same step: the ones the ego cannot meet within the horizon. Its price:
     tests/test_search_switches.py, benchmarks/bench_replan.py."""
+    lane_modes: bool = False
+    """Ours (off = the paper): where the route leaves the ego's lane ahead, the K learned ego
+    modes a second time, decoded and rolled out with the ego's own lane as their route, so that
+    keeping the lane (and waiting for a gap) is a candidate beside the modes that follow the
+    route: 2K learned candidates there, one more forecast and twice the rollouts."""
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
@@ -96,6 +102,8 @@ class P2DBMConfig:
             raise ValueError("rollout_chunk, reactive_radius_m and reach_margin_m must be >= 0, rollout_threads >= 1")
         if not (self.learned_modes or self.proposals):
             raise ValueError("at least one candidate set: learned_modes or proposals")
+        if self.lane_modes and not self.learned_modes:
+            raise ValueError("lane_modes decodes the learned ego modes a second time: it needs learned_modes")
         # --planner-kw gives numbers or strings; tuples come from code
         object.__setattr__(self, "accels_mps2", _floats(self.accels_mps2))
         object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
@@ -391,6 +399,16 @@ def _one_thread(fn: Any, *args: Any) -> Any:
     return fn(*args)
 
 
+def _with_route_rows(scene: Scene, rows: np.ndarray) -> Scene:
+    """A copy of the scene whose route is `rows` [n, 4] (cut to the scene's route capacity)."""
+    n = min(len(rows), len(scene.route))
+    route = np.zeros_like(scene.route)
+    route[:n] = rows[:n]
+    mask = np.zeros_like(scene.route_mask)
+    mask[:n] = True
+    return replace(scene, route=route, route_mask=mask)
+
+
 @functools.lru_cache(maxsize=None)
 def _pool(threads: int) -> ThreadPoolExecutor:
     """One pool per thread count, made at the first chunked pass (nothing at import time)."""
@@ -489,19 +507,43 @@ class P2DBMPlanner(Planner):
             # only the ego attends to route tokens: without a learned ego mode in the rollouts
             # (proposals replay their own trajectory) re-selecting them changes nothing
             reselect = cfg.reselect_route and cfg.others == "reactive" and cfg.learned_modes
-            fc = forecast(self.model, scene, reselect)  # 1.
-            cand = propose(fc, scene, cfg, scale, step_s, self._gen)  # 2.
             judge = Judge.of(scene, scale, step_s, self.reward)
-            states = simulate(self.model, fc, cand, steps, cfg.others, step_s, judge if cfg.prune_collided else None,
-                              cfg)  # 3.
-            B = cand.z.shape[0]
-            vmask = fc.feats["veh_mask"].expand(B, -1)
-            returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
-            best, values = select(returns, cand.samples)  # 5.
+            passes = [(scene, cfg)]
+            lane = self._lane_scene(scene) if cfg.lane_modes else None
+            if lane is not None:  # the learned modes once more, with the ego's own lane as their route
+                passes.append((lane, replace(cfg, proposals=False, learned_modes=True)))
+            gen_state = self._gen.get_state()
+            runs = []
+            for i, (sc, c) in enumerate(passes):
+                if i:  # the same draws of the others' modes: their modes do not read the route
+                    self._gen.set_state(gen_state)
+                fc = forecast(self.model, sc, reselect)  # 1.
+                cand = propose(fc, sc, c, scale, step_s, self._gen)  # 2.
+                states = simulate(self.model, fc, cand, steps, c.others, step_s,
+                                  judge if c.prune_collided else None, c)  # 3.
+                B = cand.z.shape[0]
+                vmask = fc.feats["veh_mask"].expand(B, -1)
+                returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
+                runs.append((fc, cand, states, select(returns, cand.samples)[1]))
+            values = np.concatenate([r[3] for r in runs])
+            plans = np.concatenate([r[1].plans for r in runs])
+            best = int(np.argmax(values))  # 5.
+            i, k = 0, best
+            while k >= len(runs[i][3]):
+                k, i = k - len(runs[i][3]), i + 1
+            fc, cand, states, _ = runs[i]
             N = cand.samples
-            xy = states[:, best * N:(best + 1) * N, :, :2].permute(1, 0, 2, 3) * scale  # [N, T, A, 2]
-        self.last_search = SearchTrace(scene.seq, cand.plans, values, best, xy.numpy(), fc.feats["veh_mask"][0].numpy())
-        return best, values, cand.plans
+            xy = states[:, k * N:(k + 1) * N, :, :2].permute(1, 0, 2, 3) * scale  # [N, T, A, 2]
+        self.last_search = SearchTrace(scene.seq, plans, values, best, xy.numpy(), fc.feats["veh_mask"][0].numpy())
+        return best, values, plans
+
+    def _lane_scene(self, scene: Scene) -> Scene | None:
+        """The scene with the ego's own lane as its route (lane_modes), where the route leaves
+        that lane within the plan's reach; None elsewhere."""
+        v0 = scene.ego_speed_mps
+        ahead = max(v0 * self.cfg.plan_steps * self.step_s, 20.0)
+        rows = own_lane_route(scene.route[scene.route_mask], scene.road[scene.road_mask], ahead)
+        return None if rows is None else _with_route_rows(scene, rows)
 
     # ---- the MPC ----
     def plan(self, scene: Scene) -> Target:

@@ -278,6 +278,18 @@ def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m
     return bool(d.max() > tol_m)
 
 
+def route_offset_m(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float) -> float:
+    """The route's largest signed lateral offset (left +) from the traced lane [n >= 2, 2]
+    among its points within `ahead_m` of the ego (0 if none)."""
+    pts, s = _polyline(lane_xy)
+    route = np.asarray(route_xy, np.float64)[:, :2]
+    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
+    if len(near) == 0:
+        return 0.0
+    lat = np.array([_project(pts, s, q)[1] for q in near])
+    return float(lat[np.argmax(np.abs(lat))])
+
+
 def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
     """The centreline [n, 2] of the lane beside the traced one on the side the route goes to
     within `ahead_m` (the trace shifted sideways by one lane width), so that a route that
@@ -285,17 +297,29 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
     lane of the traced lane there, or if the trace has fewer than 2 points."""
     if len(lane_xy) < 2 or len(route_xy) < 2:
         return np.zeros((0, 2))
-    pts, s = _polyline(lane_xy)
-    route = np.asarray(route_xy, np.float64)[:, :2]
-    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
-    if len(near) == 0:
-        return np.zeros((0, 2))
-    lat = np.array([_project(pts, s, q)[1] for q in near])
-    far = lat[np.argmax(np.abs(lat))]
+    far = route_offset_m(route_xy, lane_xy, ahead_m)
     if abs(far) < lane_width_m / 2:
         return np.zeros((0, 2))
+    pts, _ = _polyline(lane_xy)
     seg = np.diff(pts, axis=0)
     seg = np.concatenate([seg, seg[-1:]])
     yaw = np.arctan2(seg[:, 1], seg[:, 0])
     normal = np.stack([-np.sin(yaw), np.cos(yaw)], 1)
     return pts + np.sign(far) * lane_width_m * normal
+
+
+def own_lane_route(route: np.ndarray, road: np.ndarray, ahead_m: float, spacing_m: float = 2.0) -> np.ndarray | None:
+    """The ego's own lane as route rows [n, 4] (x, y, yaw, width every spacing_m), where the
+    route [Q, 4+] leaves it within `ahead_m`; None where it does not (or no lane is traced)."""
+    lane, _ = trace_lane(road, length_m=100.0)
+    if len(lane) < 2 or len(route) < 2 or not leaves_lane(route, lane, ahead_m):
+        return None
+    i = int(np.argmin(np.hypot(road[:, 0] - lane[0, 0], road[:, 1] - lane[0, 1])))
+    return _route_rows(lane, float(road[i, 3]), spacing_m)
+
+
+def _route_rows(path: np.ndarray, width: float, spacing_m: float) -> np.ndarray:
+    """A centreline [n, 2] -> route rows [m, 4] (x, y, yaw, lane width) every spacing_m."""
+    path, s = _polyline(path)
+    xy, yaw = _along(path, s, np.arange(0.0, s[-1] + 1e-9, spacing_m))
+    return np.concatenate([xy, yaw[:, None], np.full((len(xy), 1), width)], 1)
