@@ -95,6 +95,10 @@ def test_own_lane_route_is_the_traced_lane_where_the_route_leaves_it():
     stay = np.stack([ahead, np.zeros_like(ahead), np.zeros_like(ahead), width], 1)
     assert own_lane_route(stay, road, 20.0) is None
     assert own_lane_route(change, road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]), 20.0) is None  # no lane
+    assert own_lane_route(change, road[road[:, 0] < 30.0], 40.0) is None  # the lane ends within the reach
+    junction = road.copy()
+    junction[junction[:, 0] > 50.0, 4] = 1.0  # the lane enters a junction 50 m ahead
+    assert own_lane_route(change, junction, 20.0) is None
 
 
 def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_bends():

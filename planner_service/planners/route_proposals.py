@@ -310,9 +310,14 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
 
 def own_lane_route(route: np.ndarray, road: np.ndarray, ahead_m: float, spacing_m: float = 2.0) -> np.ndarray | None:
     """The ego's own lane as route rows [n, 4] (x, y, yaw, width every spacing_m), where the
-    route [Q, 4+] leaves it within `ahead_m`; None where it does not (or no lane is traced)."""
-    lane, _ = trace_lane(road, length_m=100.0)
-    if len(lane) < 2 or len(route) < 2 or not leaves_lane(route, lane, ahead_m):
+    route [Q, 4+] leaves it within `ahead_m` and the lane goes on, without a junction, for at
+    least `ahead_m` (a lane change the ego may put off); None elsewhere: the route keeps the
+    lane, no lane is traced, the lane ends (a lane drop: staying is no option) or enters a
+    junction (a turn: the lane's straight trace is no path)."""
+    lane, at_junction = trace_lane(road, length_m=100.0)
+    if len(lane) < 2 or len(route) < 2 or at_junction or not leaves_lane(route, lane, ahead_m):
+        return None
+    if np.sum(np.hypot(*np.diff(lane, axis=0).T)) < ahead_m:
         return None
     i = int(np.argmin(np.hypot(road[:, 0] - lane[0, 0], road[:, 1] - lane[0, 1])))
     return _route_rows(lane, float(road[i, 3]), spacing_m)
