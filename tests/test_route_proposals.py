@@ -96,6 +96,8 @@ def test_own_lane_route_is_the_traced_lane_where_the_route_leaves_it():
     assert own_lane_route(stay, road, 20.0) is None
     assert own_lane_route(change, road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]), 20.0) is None  # no lane
     assert own_lane_route(change, road[road[:, 0] < 30.0], 40.0) is None  # the lane ends within the reach
+    accel_lane = road[road[:, 0] < 64.0]  # 60 m of lane left: kept at 20 m of reach, not at 40 m (twice it)
+    assert own_lane_route(change, accel_lane, 20.0) is not None and own_lane_route(change, accel_lane, 40.0) is None
     junction = road.copy()
     junction[junction[:, 0] > 50.0, 4] = 1.0  # the lane enters a junction 50 m ahead
     assert own_lane_route(change, junction, 20.0) is None

@@ -308,16 +308,22 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
     return pts + np.sign(far) * lane_width_m * normal
 
 
-def own_lane_route(route: np.ndarray, road: np.ndarray, ahead_m: float, spacing_m: float = 2.0) -> np.ndarray | None:
+OWN_LANE_TRACE_M = 90.0  # a lane traced this far "goes on" (the scene's road points reach 100 m)
+
+
+def own_lane_route(route: np.ndarray, road: np.ndarray, ahead_m: float, spacing_m: float = 2.0,
+                   reach_factor: float = 2.0) -> np.ndarray | None:
     """The ego's own lane as route rows [n, 4] (x, y, yaw, width every spacing_m), where the
-    route [Q, 4+] leaves it within `ahead_m` and the lane goes on, without a junction, for at
-    least `ahead_m` (a lane change the ego may put off); None elsewhere: the route keeps the
-    lane, no lane is traced, the lane ends (a lane drop: staying is no option) or enters a
-    junction (a turn: the lane's straight trace is no path)."""
+    route [Q, 4+] leaves it within `ahead_m` and the lane goes on, without a junction, for
+    `reach_factor` x `ahead_m` (or OWN_LANE_TRACE_M): a lane change the ego may put off and
+    still make. None elsewhere: the route keeps the lane, no lane is traced, the lane ends
+    soon (a lane drop or an acceleration lane: a plan that keeps it to its end leaves the
+    ego nowhere to go after the horizon) or enters a junction (a turn: the lane's straight
+    trace is no path)."""
     lane, at_junction = trace_lane(road, length_m=100.0)
     if len(lane) < 2 or len(route) < 2 or at_junction or not leaves_lane(route, lane, ahead_m):
         return None
-    if np.sum(np.hypot(*np.diff(lane, axis=0).T)) < ahead_m:
+    if np.sum(np.hypot(*np.diff(lane, axis=0).T)) < min(reach_factor * ahead_m, OWN_LANE_TRACE_M):
         return None
     i = int(np.argmin(np.hypot(road[:, 0] - lane[0, 0], road[:, 1] - lane[0, 1])))
     return _route_rows(lane, float(road[i, 3]), spacing_m)
