@@ -633,7 +633,14 @@ file wins the merges and loses the roundabouts and the yield."""
 # rolled-out ego is on (RewardConfig.limit_from_road; session 7): 86/100 against 82/100 on the
 # same episodes (results/exp/s7_rf_limit), onramp_then_drop 8/10 against 2/10 (its ego left an
 # 80 km/h ramp for a 40 km/h zone at 18 m/s: every rollout was paid for the ramp's limit).
-ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16, "limit_from_road": True}
+# Where the route leaves the ego's lane, the learned modes also along the own lane (lane_modes;
+# session 8): the route-frame modes follow the route, so from a standstill every one of them
+# cut across two lanes of traffic in cross_to_exit. On the same dev episodes: 33/40 against
+# 31/40 on the four lane-change scenarios (results/exp/s8_rf_lanemodes3), cross_to_exit 8/10
+# against 6/10; on the other six the switch (as in s8_rf_lanemodes2, whose own-lane test was
+# looser) changed no outcome: 88/100 against 86/100 over all ten.
+ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16, "limit_from_road": True,
+                       "lane_modes": True}
 
 
 @register("p2dbm_rf")
