@@ -648,6 +648,7 @@ def _p2dbm_rf(**kw: Any) -> Planner:
     """The paper's planner (the K learned ego modes, the reactive learned others) on the
     route-frame checkpoint: its ego modes are expressed along the route (ModelConfig
     ego_route_frame), so they follow it; see the README's route-aware model section. N = 8
-    (the paper's), replan every 0.5 s, vehicles out of the ego's reach replay their forecast."""
+    (the paper's), replan every 0.5 s, vehicles out of the ego's reach replay their forecast;
+    where the route leaves the ego's lane, the modes also along the own lane (lane_modes, ours)."""
     return P2DBMPlanner(**{"checkpoint": ROUTEFRAME_CHECKPOINT, "name": "p2dbm_rf", **BENCHMARK,
                            **ROUTEFRAME_SETTINGS, **kw})
