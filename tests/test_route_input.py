@@ -244,23 +244,18 @@ def test_the_p2dbm_planner_plans_with_a_route_frame_checkpoint(tmp_path):
 
 
 def _lane_change_scene(route_y: float):
-    """A straight two-lane road along +x (lanes at y = 0 and 3.5), the ego at 8 m/s in the
-    right lane, its route blending into the lane at y = route_y within 30 m."""
-    from planner_service.wire import CAPS, empty_scene
+    """test_p2dbm_decisions' two-lane road (lanes at y = 0 and 3.5) without the stopped car,
+    the ego at 10 m/s in the right lane, its route blending into the lane at y = route_y
+    within 30 m."""
+    from tests.test_p2dbm_decisions import road_scene
 
-    s = empty_scene("lanes", 0, CAPS)
-    s.vehicles[0] = (0.0, 0.0, 0.0, 8.0, 4.5, 1.8, 13.9)
-    s.vehicles_mask[0], s.vehicle_ids[0] = True, 0
-    xs = np.arange(-40.0, 120.0, 4.0)
-    for lane, y in enumerate((0.0, 3.5)):
-        rows = slice(lane * len(xs), (lane + 1) * len(xs))
-        s.road[rows, 0], s.road[rows, 1], s.road[rows, 3], s.road[rows, 7] = xs, y, 3.5, 13.9
-        s.road_mask[rows] = True
+    s = road_scene()
+    s.vehicles_mask[1] = False
     q = np.arange(0.0, 100.0, 2.0)
+    s.route[:], s.route_mask[:] = 0.0, False
     s.route[: len(q), 0], s.route[: len(q), 1], s.route[: len(q), 3] = q, route_y * np.clip(q / 30.0, 0, 1), 3.5
     s.route_mask[: len(q)] = True
     s.goal[:] = (100.0, route_y, 0.0)
-    s.ego_world[:] = (0.0, 0.0, 0.0, 8.0)
     return s
 
 
