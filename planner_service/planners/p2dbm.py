@@ -16,6 +16,9 @@ Every replan is five steps, the five calls of `P2DBMPlanner.search`:
   4. score: discounted reward (collision, lane, speed; leaving the road counts as a
      collision, ours; optional progress along the route, ours) on every new state;
   5. select: the candidate with the best mean return; its first waypoint is the Target.
+With `lane_modes` (ours), where the route leaves the ego's lane, steps 1-4 run a second time
+on the scene with the ego's own lane as its route (the learned modes only, the same draws of
+the others' modes), and step 5 chooses among both passes' candidates.
 torch is imported only when a planner is built.
 """
 from __future__ import annotations
