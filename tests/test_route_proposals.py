@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from planner_service import kinematics as kin
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, own_lane_route, trace_lane,
-                                                      next_lane_toward, route_proposals, smooth_route, stop_before,
-                                                      track_path)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, trace_lane,
+                                                      next_lane_toward, own_lane_route, route_proposals, smooth_route,
+                                                      stop_before, track_path)
 
 
 def two_lanes():

@@ -37,7 +37,7 @@ from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
 from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane,
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_width, leaves_lane,
                                                       next_lane_toward, own_lane_route, route_proposals,
                                                       smooth_route, trace_lane)
 from planner_service.wire import Scene, Target
@@ -255,7 +255,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                     keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
                                    stop_decel_mps2=cfg.keep_lane_stop_mps2)
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
-                nxt = next_lane_toward(route, lane, _lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
+                nxt = next_lane_toward(route, lane, lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
         prop = np.concatenate(prop)
@@ -277,12 +277,6 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
         fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
     return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv)
-
-
-def _lane_width(road: np.ndarray, lane_xy: np.ndarray) -> float:
-    """The width of the road point nearest the traced lane's start (road [R, 4+], metres)."""
-    i = int(np.argmin(np.hypot(road[:, 0] - lane_xy[0, 0], road[:, 1] - lane_xy[0, 1])))
-    return float(road[i, 3])
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,

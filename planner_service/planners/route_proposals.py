@@ -278,18 +278,6 @@ def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m
     return bool(d.max() > tol_m)
 
 
-def route_offset_m(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float) -> float:
-    """The route's largest signed lateral offset (left +) from the traced lane [n >= 2, 2]
-    among its points within `ahead_m` of the ego (0 if none)."""
-    pts, s = _polyline(lane_xy)
-    route = np.asarray(route_xy, np.float64)[:, :2]
-    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
-    if len(near) == 0:
-        return 0.0
-    lat = np.array([_project(pts, s, q)[1] for q in near])
-    return float(lat[np.argmax(np.abs(lat))])
-
-
 def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
     """The centreline [n, 2] of the lane beside the traced one on the side the route goes to
     within `ahead_m` (the trace shifted sideways by one lane width), so that a route that
@@ -297,10 +285,15 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
     lane of the traced lane there, or if the trace has fewer than 2 points."""
     if len(lane_xy) < 2 or len(route_xy) < 2:
         return np.zeros((0, 2))
-    far = route_offset_m(route_xy, lane_xy, ahead_m)
+    pts, s = _polyline(lane_xy)
+    route = np.asarray(route_xy, np.float64)[:, :2]
+    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
+    if len(near) == 0:
+        return np.zeros((0, 2))
+    lat = np.array([_project(pts, s, q)[1] for q in near])
+    far = lat[np.argmax(np.abs(lat))]
     if abs(far) < lane_width_m / 2:
         return np.zeros((0, 2))
-    pts, _ = _polyline(lane_xy)
     seg = np.diff(pts, axis=0)
     seg = np.concatenate([seg, seg[-1:]])
     yaw = np.arctan2(seg[:, 1], seg[:, 0])
@@ -325,8 +318,13 @@ def own_lane_route(route: np.ndarray, road: np.ndarray, ahead_m: float, spacing_
         return None
     if np.sum(np.hypot(*np.diff(lane, axis=0).T)) < min(reach_factor * ahead_m, OWN_LANE_TRACE_M):
         return None
-    i = int(np.argmin(np.hypot(road[:, 0] - lane[0, 0], road[:, 1] - lane[0, 1])))
-    return _route_rows(lane, float(road[i, 3]), spacing_m)
+    return _route_rows(lane, lane_width(road, lane), spacing_m)
+
+
+def lane_width(road: np.ndarray, lane_xy: np.ndarray) -> float:
+    """The width of the road point nearest the traced lane's start (road [R, 4+], metres)."""
+    i = int(np.argmin(np.hypot(road[:, 0] - lane_xy[0, 0], road[:, 1] - lane_xy[0, 1])))
+    return float(road[i, 3])
 
 
 def _route_rows(path: np.ndarray, width: float, spacing_m: float) -> np.ndarray:
