@@ -12,7 +12,7 @@
     target of a run is always waited for (there is nothing to fall back on).
   No reply (the instance died) or a timeout (it hung): fail over to another alive instance of
   the same name, else raise `PlannerUnavailable` (the episode ends `planner_unavailable`).
-- `spawn_planner`: start `p2dbm serve` as a subprocess (never a fork: zenoh_notes.md 6.1).
+- `spawn_planner`: start `p2dbm serve` as a subprocess (never a fork: a forked zenoh session hangs).
 """
 from __future__ import annotations
 

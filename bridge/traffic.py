@@ -6,7 +6,7 @@ imperfection, lane-change and junction temperament), departing at Poisson times 
 It also holds the ego's vType `ego` and route `ego_route`, so after the warm-up the bridge calls
 `libsumo.vehicle.add("ego", "ego_route", typeID="ego", departLane=..., departPos=...)`.
 Seed s gives a byte-identical file (seeds 0-19 are the benchmark). `sumo_args` is the headless
-SUMO option list for that file (sumo_notes §3, §6).
+SUMO option list for that file.
 """
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ Every failure is an error reply {code, message} (wire.ERROR_CODES), and the serv
 
 Zenoh side (`start`/`stop`): the plan queryable's callback runs on zenoh's receive thread. It
 decodes and validates the scene (a malformed one is answered there), then hands the request to
-one of `workers` threads, which plan and reply (zenoh_notes.md 6.3: never block that thread).
+one of `workers` threads, which plan and reply (a callback that blocks stalls every other message of the session).
 The one exception is a run whose planner has answered each of its last `INLINE_AFTER` scenes
 within `INLINE_PLAN_MS`: it is planned on the receive thread, without the hand-off to a worker
 (a thread wake-up, the largest cost left between a bare `session.get` and the service's round

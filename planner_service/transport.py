@@ -15,7 +15,8 @@ A hung peer (SIGSTOP) is dropped after the link lease (`LEASE_MS`): its liveline
 disappear and queries waiting on it end with no reply. `close_session` never blocks for more
 than `CLOSE_TIMEOUT_S` (zenoh's own close waits up to ~10 s on a hung peer).
 
-Never fork after a session was opened in this process (zenoh_notes.md 6.1): child processes
+Never fork after a session was opened in this process (the child inherits zenoh's runtime
+threads in an unusable state and hangs): child processes
 are started with subprocess only. Key expressions live in `planner_service.wire`.
 """
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Model, feature and training configs, and the named presets (`cpu`, `paper`).
 
-Numbers cite the paper (III-B, III-C) or reference/p2dbm_reference_impl.md (section 2-3).
+Numbers cite the paper (III-B, III-C) or, as "reference", the authors' released implementation
+(its model and training settings).
 """
 from __future__ import annotations
 
