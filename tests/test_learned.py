@@ -58,6 +58,19 @@ def test_a_missing_checkpoint_is_one_clear_error(tmp_path):
         planners.make("il", checkpoint=tmp_path / "missing.pt")
 
 
+def test_a_bare_checkpoint_name_is_looked_up_among_the_shipped_ones(tmp_path, monkeypatch):
+    from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path
+    monkeypatch.chdir(tmp_path)  # no such file here
+    assert checkpoint_path("cpu_multimodal.pt", CHECKPOINT_DIR / "x.pt") == CHECKPOINT_DIR / "cpu_multimodal.pt"
+    p = planners.make("p2dbm", checkpoint="cpu_multimodal_routeframe_relax.pt")
+    assert p.info()["checkpoint"] == str(CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt")
+    (tmp_path / "cpu_multimodal.pt").write_bytes(b"")  # a file of that name here wins
+    assert checkpoint_path("cpu_multimodal.pt", CHECKPOINT_DIR / "x.pt").name == "cpu_multimodal.pt"
+    assert not checkpoint_path("cpu_multimodal.pt", CHECKPOINT_DIR / "x.pt").is_absolute()
+    with pytest.raises(ValueError, match="not found"):
+        planners.make("il", checkpoint="no_such_checkpoint.pt")
+
+
 def test_threads_set_the_process_not_the_planner(tiny):
     n = torch.get_num_threads()
     try:

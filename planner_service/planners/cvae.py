@@ -28,7 +28,7 @@ import numpy as np
 
 from planner_service.planners import register
 from planner_service.planners.base import Planner
-from planner_service.planners.learned import CHECKPOINT_DIR, load_model
+from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path, load_model
 from planner_service.planners.p2dbm import BENCHMARK, P2DBMPlanner, SearchTrace
 from planner_service.wire import Scene
 
@@ -63,7 +63,7 @@ class CVAEPlanner(P2DBMPlanner):
         reward_kw = {k: overrides.pop(k) for k in list(overrides) if k in reward_keys}
         self.cfg = CVAEConfig(**overrides)
         self.reward = replace(RewardConfig(), **reward_kw)
-        self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        self.path = checkpoint_path(checkpoint, DEFAULT_CHECKPOINT)
         loaded = load_model(self.path)  # read, hashed and built once per process, shared read-only
         self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
         if self.model.cfg.variant != "cvae":

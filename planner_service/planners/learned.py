@@ -40,6 +40,17 @@ _LOADED: dict[tuple[str, int, int], LoadedModel] = {}
 _LOADED_LOCK = threading.Lock()
 
 
+def checkpoint_path(checkpoint: str | Path | None, default: Path) -> Path:
+    """The checkpoint a planner was given: `default` for None; a bare file name that is not a
+    file here is looked up among the shipped checkpoints (`checkpoint=cpu_multimodal_route.pt`)."""
+    if not checkpoint:
+        return default
+    path = Path(checkpoint)
+    if not path.is_file() and path.parent == Path(".") and (CHECKPOINT_DIR / path).is_file():
+        return CHECKPOINT_DIR / path
+    return path
+
+
 def load_model(path: str | Path) -> LoadedModel:
     """The checkpoint at `path`, read, hashed and built once per process (a file rewritten in
     place, with a new mtime or size, is loaded again). CheckpointError (a ValueError) if it is
@@ -65,7 +76,7 @@ class ImitationPlanner(Planner):
         import torch
 
         self.name = name
-        self.path = Path(checkpoint) if checkpoint else CHECKPOINT_DIR / DEFAULT_CHECKPOINTS[name]
+        self.path = checkpoint_path(checkpoint, CHECKPOINT_DIR / DEFAULT_CHECKPOINTS[name])
         loaded = load_model(self.path)
         self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
         self._torch = torch

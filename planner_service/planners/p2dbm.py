@@ -35,7 +35,7 @@ import numpy as np
 
 from planner_service.planners import register
 from planner_service.planners.base import Planner
-from planner_service.planners.learned import CHECKPOINT_DIR
+from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path
 from planner_service.planners.neighbours import hold_neighbours
 from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_width, leaves_lane,
                                                       next_lane_toward, own_lane_route, route_proposals,
@@ -468,7 +468,7 @@ class P2DBMPlanner(Planner):
         reward_kw = {k: overrides.pop(k) for k in list(overrides) if k in reward_keys}
         self.cfg = P2DBMConfig(**overrides)
         self.reward = replace(self.cfg.reward or RewardConfig(), **reward_kw)
-        self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        self.path = checkpoint_path(checkpoint, DEFAULT_CHECKPOINT)
         loaded = load_model(self.path)  # read, hashed and built once per process, shared read-only
         self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
         if self.model.cfg.variant != "multimodal":
