@@ -158,3 +158,15 @@ def test_lane_keeping_stands_before_a_junction_the_route_leaves_it_for(stop_mps2
         assert np.all(np.diff(keep[:, 3:, 3], axis=1) < 0)  # both brake from their 4th point on
     else:
         assert np.all(keep[:, -1, 0] >= 39.0)
+
+
+def test_worst_weight_prefers_the_candidate_that_is_safe_in_every_draw():
+    """Candidate 0 is fast in three draws and collides in the fourth, candidate 1 is slower and
+    free in all four: the paper's mean picks 0, the worst-sample blend picks 1."""
+    returns = torch.tensor([6.0, 6.0, 6.0, -5.0, 2.5, 2.5, 2.5, 2.5])  # means 3.25 and 2.5
+    best, values = p2dbm.select(returns, 4)
+    assert best == 0 and values.tolist() == [3.25, 2.5]
+    best, values = p2dbm.select(returns, 4, worst_weight=0.5)
+    assert best == 1 and values.tolist() == [-0.875, 2.5]
+    with pytest.raises(ValueError, match="worst_weight"):
+        P2DBMConfig(worst_weight=1.5)

@@ -15,7 +15,8 @@ Every replan is five steps, the five calls of `P2DBMPlanner.search`:
      replays its trajectory;
   4. score: discounted reward (collision, lane, speed; leaving the road counts as a
      collision, ours; optional progress along the route, ours) on every new state;
-  5. select: the candidate with the best mean return; its first waypoint is the Target.
+  5. select: the candidate with the best mean return (optionally blended with its worst
+     sample's, `worst_weight`, ours); its first waypoint is the Target.
 With `lane_modes` (ours), where the route leaves the ego's lane, steps 1-4 run a second time
 on the scene with the ego's own lane as its route (the learned modes only, the same draws of
 the others' modes), and step 5 chooses among both passes' candidates.
@@ -94,6 +95,10 @@ class P2DBMConfig:
     modes a second time, decoded and rolled out with the ego's own lane as their route, so that
     keeping the lane (and waiting for a gap) is a candidate beside the modes that follow the
     route: 2K learned candidates there, one more forecast and twice the rollouts."""
+    worst_weight: float = 0.0
+    """Ours (0 = the paper's mean return): a candidate's value is (1 - w) x its mean return over
+    its N samples + w x its worst sample's, so that a candidate that collides in one draw of the
+    others' modes is not chosen for how fast it is in the other draws."""
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
@@ -105,6 +110,8 @@ class P2DBMConfig:
             raise ValueError("rollout_chunk, reactive_radius_m and reach_margin_m must be >= 0, rollout_threads >= 1")
         if not (self.learned_modes or self.proposals):
             raise ValueError("at least one candidate set: learned_modes or proposals")
+        if not 0.0 <= self.worst_weight <= 1.0:
+            raise ValueError(f"worst_weight must be in [0, 1], got {self.worst_weight}")
         if self.lane_modes and not self.learned_modes:
             raise ValueError("lane_modes decodes the learned ego modes a second time: it needs learned_modes")
         # --planner-kw gives numbers or strings; tuples come from code
@@ -447,9 +454,14 @@ def score(start: Any, states: Any, vmask: Any, judge: Any) -> Any:
     return ret
 
 
-def select(returns: Any, samples: int) -> tuple[int, np.ndarray]:
-    """-> (the best candidate, values [C]: the mean return of every candidate over its samples)."""
-    values = returns.view(-1, samples).mean(1).numpy()
+def select(returns: Any, samples: int, worst_weight: float = 0.0) -> tuple[int, np.ndarray]:
+    """-> (the best candidate, values [C]: the mean return of every candidate over its samples,
+    blended with its worst sample's return by worst_weight)."""
+    r = returns.view(-1, samples)
+    values = r.mean(1)
+    if worst_weight:
+        values = (1.0 - worst_weight) * values + worst_weight * r.min(1).values
+    values = values.numpy()
     return int(np.argmax(values)), values
 
 
@@ -521,7 +533,7 @@ class P2DBMPlanner(Planner):
                 B = cand.z.shape[0]
                 vmask = fc.feats["veh_mask"].expand(B, -1)
                 returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
-                runs.append((fc, cand, states, select(returns, cand.samples)[1]))
+                runs.append((fc, cand, states, select(returns, cand.samples, c.worst_weight)[1]))
             values = np.concatenate([r[3] for r in runs])
             plans = np.concatenate([r[1].plans for r in runs])
             best = int(np.argmax(values))  # 5.
