@@ -648,8 +648,13 @@ file wins the merges and loses the roundabouts and the yield."""
 # 31/40 on the four lane-change scenarios (results/exp/s8_rf_lanemodes3), cross_to_exit 8/10
 # against 6/10; on the other six the switch (as in s8_rf_lanemodes2, whose own-lane test was
 # looser) changed no outcome: 88/100 against 86/100 over all ten.
+# A candidate's value is half its mean return over the N samples, half its worst sample's
+# (worst_weight; session 9): on the four lane-change scenarios x dev seeds 110-129, 67/80
+# against 62/80 on the same episodes (results/exp/s9_rf_worst5, s9_rf_worst5_120);
+# onramp_then_drop 19/20 against 12/20 (accelerating towards the drop beside a slow car won
+# on the mean of draws in which that car moved on); the other six scenarios not dev-tested.
 ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16, "limit_from_road": True,
-                       "lane_modes": True}
+                       "lane_modes": True, "worst_weight": 0.5}
 
 
 @register("p2dbm_rf")
@@ -658,6 +663,7 @@ def _p2dbm_rf(**kw: Any) -> Planner:
     route-frame checkpoint: its ego modes are expressed along the route (ModelConfig
     ego_route_frame), so they follow it; see the README's route-aware model section. N = 8
     (the paper's), replan every 0.5 s, vehicles out of the ego's reach replay their forecast;
-    where the route leaves the ego's lane, the modes also along the own lane (lane_modes, ours)."""
+    where the route leaves the ego's lane, the modes also along the own lane (lane_modes, ours);
+    a candidate's value blends its mean return with its worst sample's (worst_weight, ours)."""
     return P2DBMPlanner(**{"checkpoint": ROUTEFRAME_CHECKPOINT, "name": "p2dbm_rf", **BENCHMARK,
                            **ROUTEFRAME_SETTINGS, **kw})
