@@ -652,7 +652,8 @@ file wins the merges and loses the roundabouts and the yield."""
 # (worst_weight; session 9): on the four lane-change scenarios x dev seeds 110-129, 67/80
 # against 62/80 on the same episodes (results/exp/s9_rf_worst5, s9_rf_worst5_120);
 # onramp_then_drop 19/20 against 12/20 (accelerating towards the drop beside a slow car won
-# on the mean of draws in which that car moved on); the other six scenarios not dev-tested.
+# on the mean of draws in which that car moved on); on the other six, tested after the test
+# grid: 55/60 against 55/60 (results/exp/s9_rf_worst5_o6).
 ROUTEFRAME_SETTINGS = {"samples": 8, "reach_margin_m": 10.0, "rollout_chunk": 16, "limit_from_road": True,
                        "lane_modes": True, "worst_weight": 0.5}
 
