@@ -29,7 +29,7 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path, load_model
-from planner_service.planners.p2dbm import BENCHMARK, P2DBMPlanner, SearchTrace
+from planner_service.planners.p2dbm import BENCHMARK, P2DBMPlanner, SearchTrace, select
 from planner_service.wire import Scene
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_cvae.pt"
@@ -136,13 +136,12 @@ class CVAEPlanner(P2DBMPlanner):
                 new = coll & ~done
                 ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
                 done |= coll
-            values = ret.view(K, N).mean(1).numpy()
+            best, values = select(ret, N)  # 4.
             ego = ego0.view(K, N, -1, 4)[:, 0].double().numpy()  # the same for every n (no z of others in it)
             xy = torch.stack(track, 2).view(K, N, A, -1, 2)  # [K, N, A, T+1, 2] metres, ego frame
             m = f["veh_mask"][0].numpy()
         v0 = scene.ego_speed_mps
         traj = np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1)
-        best = int(np.argmax(values))
         # for pictures, in process only (not on the wire): every ego candidate, the chosen one's rollouts
         self.last_search = SearchTrace(scene.seq, traj.astype(np.float32), values.astype(np.float32), best,
                                        xy[best].numpy().astype(np.float32).transpose(0, 2, 1, 3), m)
