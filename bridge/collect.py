@@ -32,6 +32,7 @@ class CollectJob:
     seed: int
     path: Path
     variant: str = ""
+    planner_kw: tuple = ()  # (key, value) pairs for planners.make
 
 
 class _SceneSaver:
@@ -57,7 +58,8 @@ def collect_job(job: CollectJob) -> tuple[str, int, str]:
     saver = _SceneSaver()
     try:
         scen = variants.load(job.scenario, job.variant)
-        r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planners.make(job.planner), [saver],
+        planner = planners.make(job.planner, **dict(job.planner_kw))
+        r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planner, [saver],
                         scenario=scen)
         outcome = r.outcome
     except SumoError:
@@ -78,7 +80,8 @@ def count_scenes(path: Path) -> int:
         return sum(1 for _ in msgpack.Unpacker(f, max_buffer_size=64 << 20))
 
 
-def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use_variants: bool = False):
+def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use_variants: bool = False,
+          planner_kw: tuple = ()):
     from sumo_scenarios import variants  # noqa: PLC0415
 
     drivers = planner.split(",")
@@ -87,12 +90,13 @@ def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use
         for s in scenarios:
             v = variants.draw(s, seed) if use_variants else ""
             name = f"{s}{variants.SEP}{v}" if v else s
-            yield CollectJob(drivers[seed % len(drivers)], s, seed, folder / f"{name}__s{seed}.scenes", v)
+            yield CollectJob(drivers[seed % len(drivers)], s, seed, folder / f"{name}__s{seed}.scenes", v,
+                             planner_kw)
         seed += 1
 
 
 def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: int, folder: Path, workers: int,
-                  desc: str, use_variants: bool = False) -> dict:
+                  desc: str, use_variants: bool = False, planner_kw: tuple = ()) -> dict:
     from tqdm import tqdm  # noqa: PLC0415
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -100,7 +104,7 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
     total = sum(have.values())
     outcomes: dict[str, int] = {}
     bar = tqdm(total=samples, initial=min(total, samples), desc=desc, unit="scene", dynamic_ncols=True, file=sys.stderr)
-    gen = _jobs(planner, scenarios, first_seed, folder, use_variants)
+    gen = _jobs(planner, scenarios, first_seed, folder, use_variants, planner_kw)
     seeds_used: set[int] = set()
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
@@ -134,14 +138,15 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
 
 
 def collect(planner: str, scenarios: list[str], first_seed: int, samples: int, val_samples: int, out: Path,
-            workers: int, command: str, use_variants: bool = False) -> dict:
+            workers: int, command: str, use_variants: bool = False, planner_kw: tuple = ()) -> dict:
     if first_seed < MIN_TRAIN_SEED:
         raise ValueError(f"collection seeds must start at >= {MIN_TRAIN_SEED}: 0-19 are the benchmark")
     manifest = {"command": command, "planner": planner, "scenarios": scenarios, "save_every_ticks": SAVE_EVERY_TICKS,
-                "dt_s": 0.1 * SAVE_EVERY_TICKS, "variants": use_variants}
+                "dt_s": 0.1 * SAVE_EVERY_TICKS, "variants": use_variants,
+                "planner_kw": dict(planner_kw)}
     manifest["train"] = collect_split(planner, scenarios, first_seed, samples, out / "train", workers, "train",
-                                      use_variants)
+                                      use_variants, planner_kw)
     manifest["val"] = collect_split(planner, scenarios, VAL_SEED_OFFSET + first_seed, val_samples, out / "val",
-                                    workers, "val", use_variants)
+                                    workers, "val", use_variants, planner_kw)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest

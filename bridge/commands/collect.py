@@ -22,6 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int_at_least(1), default=2, help="parallel processes, one SUMO each")
     p.add_argument("--variants", action="store_true",
                    help="per episode, draw the benchmark route or one of sumo_scenarios/variants.toml (seeded)")
+    p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
+                   help="option of the driver, repeatable (e.g. threads=1 for a search planner on several workers)")
     p.add_argument("--out", type=Path, default=Path("data/collect"))
 
 
@@ -43,9 +45,16 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(str(e)) from None
     if args.samples < 1:
         raise UserError("--samples must be >= 1")
+    try:
+        kw = planners.parse_kwargs(args.planner_kw)
+        for name in args.planner.split(","):
+            planners.make(name, **kw)  # a bad option fails here, not in every worker
+    except (TypeError, ValueError) as e:
+        raise UserError(f"--planner-kw: {e}") from None
     val = args.val_samples if args.val_samples is not None else max(1, args.samples // 10)
     cmd = "p2dbm collect " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    m = collect(args.planner, scen, int(spec), args.samples, val, args.out, args.workers, cmd, args.variants)
+    m = collect(args.planner, scen, int(spec), args.samples, val, args.out, args.workers, cmd, args.variants,
+                tuple(sorted(kw.items())))
     print(f"train: {m['train']['scenes']} scenes in {m['train']['episodes']} episodes; "
           f"val: {m['val']['scenes']} scenes in {m['val']['episodes']} episodes -> {args.out}")
     return 0
