@@ -76,6 +76,8 @@ CASES = [
     (["collect", "--seeds", "5-"], "--seeds must start at an integer >= 1000"),
     (["collect", "--samples", "0"], "--samples must be >= 1"),
     (["collect", "--planner", "nope"], "unknown planner 'nope'"),
+    (["collect", "--planner", "autopilot", "--planner-kw", "nope=1"], "unexpected keyword argument 'nope'"),
+    (["collect", "--planner", "autopilot", "--planner-kw", "nope"], "--planner-kw"),
     (["dataset"], "required: --data"),
     (["dataset", "--data", "/nope"], "/nope/train does not exist"),
     (["train", "--data", "/nope", "--out", "/tmp/p2dbm-cli-test.pt"], "/nope/train does not exist"),
