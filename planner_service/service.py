@@ -15,8 +15,9 @@ one of `workers` threads, which plan and reply (a callback that blocks stalls ev
 The one exception is a run whose planner has answered each of its last `INLINE_AFTER` scenes
 within `INLINE_PLAN_MS`: it is planned on the receive thread, without the hand-off to a worker
 (a thread wake-up, the largest cost left between a bare `session.get` and the service's round
-trip). One slower answer sends the run back to the workers. The liveliness token is declared
-last and withdrawn first.
+trip). One slower answer sends the run back to the workers. The callback keeps a Python thread
+state on each zenoh thread it runs on (`transport.keep_thread_state`). The liveliness token is
+declared last and withdrawn first.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-from planner_service import planners, wire
+from planner_service import planners, transport, wire
 from planner_service.planners.base import file_sha256
 
 INLINE_PLAN_MS = 2.0
@@ -245,8 +246,10 @@ class PlannerService:
     def _on_plan(self, query: Any) -> None:
         """zenoh's receive thread: decode, then answer at once (a malformed scene, or a run of a
         fast planner whose lock is free and nothing is queued) or hand over to a worker."""
+        transport.keep_thread_state()  # no Python thread state built and torn down per request
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else None
+            zpayload = query.payload
+            payload = zpayload.to_bytes() if zpayload is not None else None
             encoding = query.encoding
             # the usual request: an Encoding equal to scene/1's (equal objects print the same);
             # any other is compared as text, as before

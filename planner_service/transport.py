@@ -26,6 +26,7 @@ import json
 import os
 import re
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ SETTLE_S = 1.5
 """How long `wait_connected` waits for the links to the processes already listening."""
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 _UNCLOSED: list[Any] = []
+_THREAD = threading.local()  # kept in the thread's Python thread state: a new state starts without `kept`
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,30 @@ def close_session(session: Any, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
         return True
     _UNCLOSED.append(session)
     return False
+
+
+def keep_thread_state() -> None:
+    """Keep the calling thread's Python thread state from now on; call it first in a callback
+    declared with `zenoh.handlers.Callback(f, indirect=False)`, which runs on one of zenoh's own
+    (Rust) threads.
+
+    zenoh-python (pyo3) wraps every such call in PyGILState_Ensure/Release. On a thread with no
+    thread state of its own, Ensure creates one and Release deletes it again, so each request
+    built and tore down a thread state, and with it the 16 KB frame stack that CPython 3.11
+    maps for it: an mmap, a page fault, and a munmap. A munmap can make the kernel flush the
+    TLB of the other cores that run this process's threads, with an interrupt to each of them
+    (results/speed/s10_transport: one minor fault per request before, ~0.1 after). One
+    more Ensure, never released, keeps the count above zero: Release then only lets go of the
+    GIL, and the next callback on this thread reuses the state. Cost: one thread state per
+    zenoh thread that ever ran such a callback (a few on each process), freed at exit. On a
+    thread that already has a permanent state (a Python thread), it only raises that count."""
+    if getattr(_THREAD, "kept", False):
+        return
+    if sys.implementation.name == "cpython":
+        import ctypes
+
+        ctypes.pythonapi.PyGILState_Ensure()  # the GIL is held here, so this returns at once
+    _THREAD.kept = True
 
 
 def unclosed_sessions() -> int:
