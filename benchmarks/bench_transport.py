@@ -15,6 +15,11 @@ Scene: 50 vehicles, 1000 road points (tests/synthetic.py). Prints p50/p99 of
   autopilot in-process        planners.make("autopilot").plan(scene)
   autopilot over Zenoh        the same planner behind the service, and the ratio remote/in-process
 Target: round trip p99 <= 1 ms. Numbers depend on the machine's load; rerun to compare.
+
+--pin: this process (the client, with zenoh's threads) on one CPU and every server process on
+another (os.sched_setaffinity; the first two CPUs this process may use), so that no thread of a
+round trip wakes up on, or moves to, another CPU. For comparison only: `p2dbm serve` and the
+bridge do not pin themselves (a pinned planner would keep its torch threads on one CPU).
 """
 from __future__ import annotations
 
@@ -73,6 +78,7 @@ def _bare_serve(port: int, decode: bool) -> None:
     body = wire.encode_target(wire.Target("bench", 1, 1.0, 0.0, 0.0, 5.0))
 
     def on_query(q) -> None:
+        transport.keep_thread_state()  # as the service does
         with q:
             if decode:
                 wire.decode_scene(q.payload.to_bytes())
@@ -83,6 +89,22 @@ def _bare_serve(port: int, decode: bool) -> None:
     sys.stdin.read()  # until the benchmark closes our stdin
     token.undeclare()
     session.close()
+
+
+PIN_ENV = "P2DBM_BENCH_CPU"
+"""Set by --pin for the server processes: the CPU each one pins itself to at start."""
+
+
+def pin_cpus() -> tuple[int, int]:
+    """(client CPU, server CPU) for --pin: the first two CPUs this process may use (one, twice)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[0], cpus[1 if len(cpus) > 1 else 0]
+
+
+def _pin_from_env() -> None:
+    cpu = os.environ.get(PIN_ENV)
+    if cpu:
+        os.sched_setaffinity(0, {int(cpu)})
 
 
 def _bare_times(n: int, warmup: int, payload: bytes, decode: bool) -> list[float]:
@@ -150,8 +172,14 @@ def _remote_times(planner: str, n: int, warmup: int, scene: wire.Scene, info: di
         session.close()
 
 
-def run(n: int = 2000, warmup: int = 200) -> dict:
+def run(n: int = 2000, warmup: int = 200, pin: bool = False) -> dict:
     from planner_service import planners
+
+    pinned = None
+    if pin:  # before the first session: zenoh's threads inherit this thread's CPU set
+        pinned = pin_cpus()
+        os.sched_setaffinity(0, {pinned[0]})
+        os.environ[PIN_ENV] = str(pinned[1])  # the server processes pin themselves (no preexec_fn)
 
     scene = synthetic_scene("bench", seq=1, vehicles=50, road=1000)
     payload = wire.encode_scene(scene)
@@ -172,6 +200,7 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
         "autopilot_inproc": _pcts(_time(lambda i: autopilot.plan(scene), n, warmup)),
         "autopilot_zenoh": _pcts(_remote_times("autopilot", n, warmup, scene, autopilot_info)),
         "service_echo": echo_info, "service_autopilot": autopilot_info,
+        "pinned_cpus": list(pinned) if pinned else None,
     }
     res["ratio_zenoh_vs_inproc_p50"] = round(res["autopilot_zenoh"]["p50_ms"] / res["autopilot_inproc"]["p50_ms"], 3)
     res["ratio_zenoh_vs_inproc_p99"] = round(res["autopilot_zenoh"]["p99_ms"] / res["autopilot_inproc"]["p99_ms"], 3)
@@ -181,6 +210,8 @@ def run(n: int = 2000, warmup: int = 200) -> dict:
 
 def report(res: dict) -> str:
     lines = [f"scene: 50 vehicles, 1000 road points, {res['scene_bytes']} bytes; {res['n']} calls each (ms)"]
+    if res.get("pinned_cpus"):
+        lines.append(f"  --pin: this process on CPU {res['pinned_cpus'][0]}, the servers on CPU {res['pinned_cpus'][1]}")
     for k in ("encode_scene", "decode_scene", "decode_target", "bare_get", "bare_get_decode", "round_trip_echo",
               "autopilot_inproc", "autopilot_zenoh"):
         lines.append(f"  {k:<18} p50 {res[k]['p50_ms']:8.3f}   p99 {res[k]['p99_ms']:8.3f}")
@@ -199,13 +230,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=2000)
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--pin", action="store_true", help="client on one CPU, servers on another (see above)")
     args = p.parse_args(argv)
-    res = run(args.n, args.warmup)
+    res = run(args.n, args.warmup, args.pin)
     print(json.dumps(res) if args.json else report(res))
     return 0
 
 
 if __name__ == "__main__":
+    _pin_from_env()
     if len(sys.argv) > 1 and sys.argv[1] == "--bare":
         _bare_serve(int(sys.argv[2]), sys.argv[3] == "1")
         sys.exit(0)
