@@ -184,9 +184,10 @@ class RemotePlanner:
             encoding=wire.SCENE_ENCODING, timeout=timeout_s, express=True,
             consolidation=zenoh.ConsolidationMode.NONE, priority=zenoh.Priority.INTERACTIVE_HIGH)
         for r in replies:
-            if r.ok is not None:
+            ok = r.ok  # each access builds a new Sample
+            if ok is not None:
                 try:
-                    target = wire.decode_target(r.ok.payload.to_bytes())
+                    target = wire.decode_target(ok.payload.to_bytes())
                 except wire.WireError as e:
                     raise PlannerError(f"planner {self.name}/{instance} sent a malformed target: {e}") from None
                 if target.seq != seq or target.run_id != run_id:
