@@ -203,13 +203,14 @@ def keep_thread_state() -> None:
     zenoh-python (pyo3) wraps every such call in PyGILState_Ensure/Release. On a thread with no
     thread state of its own, Ensure creates one and Release deletes it again, so each request
     built and tore down a thread state, and with it the 16 KB frame stack that CPython 3.11
-    maps for it: an mmap, a page fault, and a munmap. A munmap can make the kernel flush the
-    TLB of the other cores that run this process's threads, with an interrupt to each of them
-    (results/speed/s10_transport: one minor fault per request before, ~0.1 after). One
-    more Ensure, never released, keeps the count above zero: Release then only lets go of the
-    GIL, and the next callback on this thread reuses the state. Cost: one thread state per
-    zenoh thread that ever ran such a callback (a few on each process), freed at exit. On a
-    thread that already has a permanent state (a Python thread), it only raises that count."""
+    maps for it: an mmap, a page fault and a munmap per request (results/speed/s10_transport:
+    about one minor fault per request before, ~0.1 after; a munmap may also make the kernel
+    interrupt the other CPU to flush its TLB, not measured). One more Ensure, never released,
+    keeps the count above zero: Release then only lets go of the GIL, and the next callback on
+    this thread reuses the state. Cost: one thread state per zenoh thread that ever ran such a
+    callback (a few per process), freed when the interpreter finalizes; as before, no callback
+    may run by then (undeclare first, as PlannerService.stop does). On a thread that already
+    has a permanent state (a Python thread), it only raises that count."""
     if getattr(_THREAD, "kept", False):
         return
     if sys.implementation.name == "cpython":
