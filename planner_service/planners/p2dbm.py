@@ -39,8 +39,8 @@ from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path
 from planner_service.planners.neighbours import hold_neighbours
 from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_width, leaves_lane,
-                                                      next_lane_toward, own_lane_route, route_proposals,
-                                                      smooth_route, trace_lane)
+                                                      merge_lane, next_lane_toward, own_lane_route,
+                                                      route_proposals, smooth_route, trace_lane)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
@@ -60,6 +60,10 @@ class P2DBMConfig:
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
     next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
+    lane_end_accels_mps2: tuple[float, ...] = ()
+    """Ours (empty = off): where the ego's lane ends ahead and the route jumps from its end into
+    the lane beside it (route_proposals.merge_lane), these profiles along that lane, which they
+    reach within lateral_time_s: a merge before the lane runs out."""
     keep_lane_stop_mps2: float = 0.0
     """Ours (0 = off): where the current lane goes on through a junction ahead that the route
     reaches in another lane (an exit missed if the ego stays), the lane-keeping proposals brake
@@ -119,6 +123,7 @@ class P2DBMConfig:
         object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
         object.__setattr__(self, "keep_lane_accels_mps2", _floats(self.keep_lane_accels_mps2))
         object.__setattr__(self, "next_lane_accels_mps2", _floats(self.next_lane_accels_mps2))
+        object.__setattr__(self, "lane_end_accels_mps2", _floats(self.lane_end_accels_mps2))
 
     @property
     def proposal_config(self) -> ProposalConfig:
@@ -265,6 +270,14 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                 nxt = next_lane_toward(route, lane, lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
+        if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
+            road = scene.road[scene.road_mask]
+            lane, at_junction = trace_lane(road)
+            if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
+                merge = merge_lane(route, lane, lane_width(road, lane), max(v0 * T * step_s, 20.0))
+                if len(merge):
+                    prop.append(route_proposals(merge, v0, limit, L, step_s, replace(
+                        cfg.proposal_config, accels_mps2=cfg.lane_end_accels_mps2, lateral_offsets_m=(0.0,))))
         prop = np.concatenate(prop)
         n_prop = len(prop)
         if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose

@@ -301,6 +301,36 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
     return pts + np.sign(far) * lane_width_m * normal
 
 
+def merge_lane(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
+    """Where the traced lane ends within `ahead_m` (an acceleration lane, a lane drop) and the
+    route goes on from its end with a sideways jump into the lane beside it: that lane's
+    centreline [n, 2] (the trace shifted by one lane width to the jump's side, then the route
+    past the trace's end), so that a proposal can merge into it before the lane runs out
+    instead of only at its end, where the route jumps (ours). Empty elsewhere: the lane goes
+    on, the route stays within half a lane of the trace, or the trace has fewer than 2 points."""
+    if len(lane_xy) < 2 or len(route_xy) < 2:
+        return np.zeros((0, 2))
+    pts, s = _polyline(lane_xy)
+    if s[-1] >= ahead_m:
+        return np.zeros((0, 2))
+    route = np.asarray(route_xy, np.float64)[:, :2]
+    end, heading = pts[-1], pts[-1] - pts[-2]
+    heading = heading / max(float(np.hypot(*heading)), 1e-9)
+    past = route[(route - end) @ heading > 0.5]  # the route beyond the lane's end
+    if len(past) == 0:
+        return np.zeros((0, 2))
+    lats = heading[0] * (past[:, 1] - end[1]) - heading[1] * (past[:, 0] - end[0])  # left +
+    lat = lats[np.argmax(np.abs(lats))]
+    if abs(lat) < lane_width_m / 2:
+        return np.zeros((0, 2))
+    past = past[np.argmax(np.abs(lats) >= abs(lat) - 0.5):]  # from where the route has crossed over
+    seg = np.diff(pts, axis=0)
+    seg = np.concatenate([seg, seg[-1:]])
+    yaw = np.arctan2(seg[:, 1], seg[:, 0])
+    beside = pts + np.sign(lat) * lane_width_m * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
+    return np.concatenate([beside, past])
+
+
 OWN_LANE_TRACE_M = 90.0  # a lane traced this far "goes on" (the scene's road points reach 100 m)
 
 
