@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from planner_service import kinematics as kin
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, trace_lane,
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, merge_lane,
                                                       next_lane_toward, own_lane_route, route_proposals, smooth_route,
-                                                      stop_before, track_path)
+                                                      stop_before, trace_lane, track_path)
 
 
 def two_lanes():
@@ -181,3 +181,24 @@ def test_the_lane_trace_reports_a_junction_ahead():
     road[(road[:, 0] > 30.0), 4] = 1.0  # the road is a junction from x = 30 m on
     lane, at_junction = trace_lane(road)
     assert at_junction and lane[-1, 0] < 30.0
+
+
+def test_where_the_lane_ends_and_the_route_jumps_the_merge_lane_is_the_lane_beside_it():
+    """An acceleration lane along y = 0 that ends at x = 40; the route follows it to the end,
+    jumps 3.5 m left within 4 m (as SUMO's lane connections at a lane end do) and goes on."""
+    rows = [(x, 0.0, 0.0, 3.5, 0.0, 1.0, 1.0, 13.9) for x in np.arange(-8.0, 41.0, 4.0)]
+    rows += [(x, 3.5, 0.0, 3.5, 0.0, 1.0, 1.0, 13.9) for x in np.arange(-8.0, 120.0, 4.0)]
+    road = np.asarray(rows)
+    lane, at_junction = trace_lane(road)
+    assert not at_junction and lane[-1, 0] == pytest.approx(40.0)
+    xs = np.arange(0.0, 100.0, 2.0)
+    route = np.stack([xs, np.clip((xs - 40.0) / 4.0, 0.0, 1.0) * 3.5], 1)
+    m = merge_lane(route, lane, 3.5, ahead_m=60.0)
+    assert len(m) and np.allclose(m[:, 1], 3.5, atol=1e-6)  # the lane beside, then the route in it
+    assert m[0, 0] == pytest.approx(0.0) and m[-1, 0] == pytest.approx(98.0)
+    p = route_proposals(m, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))
+    assert p[0, 0, 1] < 1.0 and p[0, -1, 1] == pytest.approx(3.5, abs=1e-3)  # reached while rolling, not jumped
+    assert merge_lane(route, lane, 3.5, ahead_m=30.0).size == 0  # the lane's end is beyond the horizon
+    assert merge_lane(np.stack([xs, np.zeros_like(xs)], 1), lane, 3.5, 60.0).size == 0  # the route goes straight on
+    long_lane, _ = trace_lane(two_lanes())
+    assert merge_lane(route, long_lane, 3.5, 60.0).size == 0  # the lane goes on
