@@ -26,7 +26,7 @@ import numpy as np
 
 from bridge.ego import EgoParams, EgoState, PIDStage, step_bicycle
 from bridge.roadmap import RoadMap, RoutePath, route_polyline
-from bridge.rules import OutcomeTracker, RuleConfig, ego_hits, goal_distance
+from bridge.rules import OutcomeTracker, RuleConfig, collision_geometry, ego_hits, goal_distance
 from bridge.scene_builder import IdTable, RawState, build_scene
 from bridge.sumo_world import SumoError, SumoWorld
 from planner_service.planners.base import PlannerUnavailable
@@ -102,6 +102,7 @@ class EpisodeResult:
     min_goal_distance_m: float | None  # None: the episode ended before the first judged tick
     config: dict[str, Any]  # episode, ego, rules, scenario and planner info
     wall: WallStats
+    crash: dict[str, Any] | None = None  # a crash: where the first road user it hit was (rules.collision_geometry)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -233,6 +234,7 @@ class _Episode:
         self.distance_m = 0.0
         self.min_goal_m = math.inf
         self.latencies_ms: list[float] = []
+        self.crash: dict[str, Any] | None = None
 
     @property
     def t_s(self) -> float:
@@ -304,7 +306,14 @@ class _Episode:
         ego_box = raw.veh[0, VEHICLE_BOX]
         hits = self.world.ego_collisions()
         hits += [raw.veh_ids[1 + i] for i in ego_hits(ego_box, raw.veh[1:, VEHICLE_BOX])]
-        hits += [f"pedestrian{i}" for i in ego_hits(ego_box, raw.pedestrians[:, PEDESTRIAN_BOX])]
+        peds = ego_hits(ego_box, raw.pedestrians[:, PEDESTRIAN_BOX])
+        hits += [f"pedestrian{i}" for i in peds]
+        if hits and self.crash is None:
+            first = sorted(set(hits))[0]  # the one the outcome's detail names first
+            row = raw.veh[raw.veh_ids.index(first)] if first in raw.veh_ids else \
+                raw.pedestrians[int(first[10:])] if first.startswith("pedestrian") and len(peds) else None
+            if row is not None:
+                self.crash = {"with": first, **collision_geometry(raw.veh[0], row)}
         gd = goal_distance(ego.x_m, ego.y_m, self.scen.goal_xy_m)
         self.min_goal_m = min(self.min_goal_m, gd)
         return self.tracker.update(self.t_s, self.dt_s, ego.speed_mps, gd, hits,
@@ -321,7 +330,8 @@ class _Episode:
             min_goal_distance_m=round(self.min_goal_m, 3) if math.isfinite(self.min_goal_m) else None,
             config=self.config,
             wall=WallStats(latency_ms_p50=round(_percentile(lat, 50), 4), latency_ms_p99=round(_percentile(lat, 99), 4),
-                           planner_stats=self.driver.stats()))
+                           planner_stats=self.driver.stats()),
+            crash=self.crash if outcome == "crash" else None)
 
 
 def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_info: dict) -> dict[str, Any]:

@@ -63,5 +63,22 @@ class OutcomeTracker:
         return self.outcome
 
 
+def collision_geometry(ego: np.ndarray, other: np.ndarray) -> dict:
+    """Where the other road user was when it touched the ego: rows [6+] x, y (box centre),
+    yaw, speed, length, width in one world frame -> the other's centre in the ego's frame
+    (x forward, y left), its heading relative to the ego's, both speeds, and `kind` from the
+    bearing of its centre: "front" (within 30 degrees ahead: the ego ran into it), "rear"
+    (within 30 degrees behind: it ran into the ego), else "left" or "right" (a side-swipe,
+    as in a merge)."""
+    dx, dy = float(other[0] - ego[0]), float(other[1] - ego[1])
+    c, s = math.cos(ego[2]), math.sin(ego[2])
+    x, y = c * dx + s * dy, -s * dx + c * dy
+    bearing = math.degrees(math.atan2(y, x))
+    kind = "front" if abs(bearing) <= 30 else "rear" if abs(bearing) >= 150 else "left" if y > 0 else "right"
+    rel_yaw = math.degrees((float(other[2] - ego[2]) + math.pi) % (2 * math.pi) - math.pi)
+    return {"kind": kind, "x_m": round(x, 2), "y_m": round(y, 2), "rel_yaw_deg": round(rel_yaw, 1),
+            "ego_speed_mps": round(float(ego[3]), 2), "other_speed_mps": round(float(other[3]), 2)}
+
+
 def goal_distance(x: float, y: float, goal_xy: tuple[float, float]) -> float:
     return math.hypot(x - goal_xy[0], y - goal_xy[1])

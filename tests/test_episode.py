@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import sumo_scenarios
@@ -113,3 +114,31 @@ def test_eval_grid_resumes(tmp_path):
     before = marker.stat().st_mtime_ns
     assert p2dbm(*args).returncode == 0
     assert marker.stat().st_mtime_ns == before  # finished episodes are not redone
+
+
+def test_a_crash_records_where_the_other_road_user_was():
+    """Real SUMO: an ego driven straight on at 12 m/s from the side road of the T-junction runs
+    into the far stream; the result names the road user, where it was and the kind of crash."""
+    from planner_service.planners.base import Planner
+    from planner_service.wire import Target
+
+    class Straight(Planner):
+        name = "straight"
+
+        def reset(self, run_id, seed):
+            pass
+
+        def plan(self, scene):
+            return Target(scene.run_id, scene.seq, 8.0, 0.0, 0.0, 12.0)
+
+        def info(self):
+            return {"name": "straight"}
+
+    r = run_episode(EpisodeConfig("left_turn_far_stream", 0, "straight", time_limit_s=20.0), Straight())
+    assert r.outcome == "crash", (r.outcome, r.detail)
+    c = r.to_dict()["crash"]
+    assert c["with"] in r.detail and c["kind"] in ("front", "rear", "left", "right")
+    assert abs(c["rel_yaw_deg"]) > 45  # a car of the crossing stream
+    assert np.hypot(c["x_m"], c["y_m"]) < 8.0 and c["ego_speed_mps"] > 5.0
+    calm = run_episode(EpisodeConfig("left_turn_far_stream", 0, "autopilot", time_limit_s=3.0), planners.make("autopilot"))
+    assert calm.outcome != "crash" and calm.crash is None

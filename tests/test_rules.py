@@ -61,3 +61,17 @@ def test_ego_hits_side_swipe():
 def test_config_validation():
     with pytest.raises(ValueError):
         RuleConfig(time_limit_s=0)
+
+
+def test_collision_geometry_tells_rear_end_front_and_side():
+    from bridge.rules import collision_geometry
+
+    ego = np.array([10.0, 5.0, np.pi / 2, 8.0, 4.5, 1.8])  # heading north
+    behind = np.array([10.0, 0.8, np.pi / 2, 12.0, 4.5, 1.8])
+    g = collision_geometry(ego, behind)
+    assert g["kind"] == "rear" and g["x_m"] == pytest.approx(-4.2) and abs(g["y_m"]) < 1e-9
+    assert g["ego_speed_mps"] == 8.0 and g["other_speed_mps"] == 12.0 and g["rel_yaw_deg"] == 0.0
+    assert collision_geometry(ego, np.array([10.0, 9.0, np.pi / 2, 2.0, 4.5, 1.8]))["kind"] == "front"
+    left = collision_geometry(ego, np.array([8.3, 6.0, np.pi / 2 + 0.2, 9.0, 4.5, 1.8]))  # west of a northbound ego
+    assert left["kind"] == "left" and left["y_m"] == pytest.approx(1.7) and left["rel_yaw_deg"] == pytest.approx(11.5)
+    assert collision_geometry(ego, np.array([11.8, 4.0, np.pi / 2, 9.0, 4.5, 1.8]))["kind"] == "right"
