@@ -616,6 +616,12 @@ ROUTE_KEEP_LANE_MPS2 = (-7.0, -3.0, 0.0, 2.0)
 # p2dbm_route passes pedestrians with 1 m to spare: at 0 m it planned to pass a crossing
 # pedestrian 0.4 m away and hit them (driveway_exit seed 105; with 1 m: success)
 ROUTE_PED_MARGIN_M = 1.0
+# p2dbm_route values a proposal by half its mean return over the N samples and half its worst
+# sample's (worst_weight, as p2dbm_rf; session 10): on the five weakest scenarios x dev seeds
+# 110-139, 128/150 against 125/150 on the same episodes (results/exp/s9_route_worst5 against
+# s6_base, s10_worst5_120 against s10_base_120); onramp_then_drop 28/30 against 25/30, the
+# other four 100/120 against 100/120 with four lane_drop_zipper episodes changed each way.
+ROUTE_WORST_WEIGHT = 0.5
 
 
 @register("p2dbm")
@@ -637,7 +643,8 @@ def _p2dbm_route(**kw: Any) -> Planner:
     reactive others (the learned ego modes are the wrong candidate set on this suite)."""
     return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
                                                "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2,
-                                               "ped_margin_m": ROUTE_PED_MARGIN_M, **kw})
+                                               "ped_margin_m": ROUTE_PED_MARGIN_M,
+                                               "worst_weight": ROUTE_WORST_WEIGHT, **kw})
 
 
 ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
