@@ -84,21 +84,28 @@ class Discovery:
                     return found
                 self._changed.wait(left)
 
-    def settle(self, session: Any, endpoints: Any, timeout_s: float = 1.5) -> None:
+    def settle(self, session: Any, endpoints: Any, timeout_s: float = 1.5, until_found: bool = False) -> None:
         """Wait until the links to the processes already listening are up and their tokens
         are in (a liveliness query answered by every linked peer), so that an empty answer
-        means nobody is there, not "not connected yet"."""
+        means nobody is there, not "not connected yet". until_found: while nobody is found,
+        probe and ask again until timeout_s (a survivor that is taking over a dead process's
+        listening slot is unreachable for a moment: a listing then would show nobody)."""
         import zenoh
 
         from planner_service import transport
 
-        transport.wait_connected(session, endpoints, timeout_s)
-        for r in session.liveliness().get(wire.alive_pattern(self.namespace), timeout=1.0):
-            key = wire.parse_alive_key(self.namespace, str(r.ok.key_expr)) if r.ok is not None else None
-            if key is not None and (r.ok.kind == zenoh.SampleKind.PUT):
-                with self._changed:
-                    self._alive.add(key)
-                    self._changed.notify_all()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            transport.wait_connected(session, endpoints, max(0.0, deadline - time.monotonic()))
+            for r in session.liveliness().get(wire.alive_pattern(self.namespace), timeout=1.0):
+                key = wire.parse_alive_key(self.namespace, str(r.ok.key_expr)) if r.ok is not None else None
+                if key is not None and (r.ok.kind == zenoh.SampleKind.PUT):
+                    with self._changed:
+                        self._alive.add(key)
+                        self._changed.notify_all()
+            if not until_found or self.alive() or time.monotonic() >= deadline:
+                return
+            time.sleep(0.05)
 
     def close(self) -> None:
         try:

@@ -10,7 +10,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from planner_service.cli import float_in
 
     parser.add_argument("--wait-s", type=float_in(0, 600, lo_open=False), default=1.0,
-                        help="at most this long for the links to the running processes to come up (default 1)")
+                        help="at most this long for the links to the running processes to come up and, while none is found, to keep asking (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per instance")
     parser.add_argument("--local", action="store_true", help="list the planners this installation can host, and exit")
     transport.add_arguments(parser)
@@ -28,7 +28,7 @@ def main(args: argparse.Namespace) -> int:
     session, ep = transport.session_from_args(args)
     try:
         discovery = Discovery(session, args.namespace)
-        discovery.settle(session, ep, timeout_s=args.wait_s)  # every linked process has answered
+        discovery.settle(session, ep, timeout_s=args.wait_s, until_found=True)  # every linked process has answered
         alive = discovery.alive()
         rows = [(name, inst, query_info(session, args.namespace, name, inst, timeout_s=0.5)) for name, inst in alive]
         discovery.close()
