@@ -310,10 +310,9 @@ class _Episode:
         hits += [f"pedestrian{i}" for i in peds]
         if hits and self.crash is None:
             first = sorted(set(hits))[0]  # the one the outcome's detail names first
-            row = raw.veh[raw.veh_ids.index(first)] if first in raw.veh_ids else \
-                raw.pedestrians[int(first[10:])] if first.startswith("pedestrian") and len(peds) else None
-            if row is not None:
-                self.crash = {"with": first, **collision_geometry(raw.veh[0], row)}
+            rows = {**dict(zip(raw.veh_ids, raw.veh)), **{f"pedestrian{i}": raw.pedestrians[i] for i in peds}}
+            if first in rows:
+                self.crash = {"with": first, **collision_geometry(raw.veh[0], rows[first])}
         gd = goal_distance(ego.x_m, ego.y_m, self.scen.goal_xy_m)
         self.min_goal_m = min(self.min_goal_m, gd)
         return self.tracker.update(self.t_s, self.dt_s, ego.speed_mps, gd, hits,

@@ -256,10 +256,11 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         limit = float(scene.vehicles[0, 6])
         path = smooth_route(route, max(1.5, cfg.route_smoothing_s * v0)) if cfg.route_smoothing_s else route
         prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
-        if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
+        if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
             road = scene.road[scene.road_mask]
             lane, at_junction = trace_lane(road)
             ahead = max(v0 * T * step_s, 20.0)
+        if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
             if leaves_lane(route, lane, ahead):
                 keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))
                 if cfg.keep_lane_stop_mps2 > 0 and at_junction:
@@ -271,10 +272,8 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                 if len(nxt):  # the route crosses lanes: also one lane towards it
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
         if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
-            road = scene.road[scene.road_mask]
-            lane, at_junction = trace_lane(road)
             if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
-                merge = merge_lane(route, lane, lane_width(road, lane), max(v0 * T * step_s, 20.0))
+                merge = merge_lane(route, lane, lane_width(road, lane), ahead)
                 if len(merge):
                     prop.append(route_proposals(merge, v0, limit, L, step_s, replace(
                         cfg.proposal_config, accels_mps2=cfg.lane_end_accels_mps2, lateral_offsets_m=(0.0,))))

@@ -294,11 +294,7 @@ def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: fl
     far = lat[np.argmax(np.abs(lat))]
     if abs(far) < lane_width_m / 2:
         return np.zeros((0, 2))
-    seg = np.diff(pts, axis=0)
-    seg = np.concatenate([seg, seg[-1:]])
-    yaw = np.arctan2(seg[:, 1], seg[:, 0])
-    normal = np.stack([-np.sin(yaw), np.cos(yaw)], 1)
-    return pts + np.sign(far) * lane_width_m * normal
+    return _beside(pts, np.sign(far) * lane_width_m)
 
 
 def merge_lane(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
@@ -324,11 +320,16 @@ def merge_lane(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, a
     if abs(lat) < lane_width_m / 2:
         return np.zeros((0, 2))
     past = past[np.argmax(np.abs(lats) >= abs(lat) - 0.5):]  # from where the route has crossed over
+    return np.concatenate([_beside(pts, np.sign(lat) * lane_width_m), past])
+
+
+def _beside(pts: np.ndarray, offset_m: float) -> np.ndarray:
+    """The polyline pts [n >= 2, 2] shifted sideways by offset_m (left +), each point along the
+    normal of the segment that starts there (the last along the last segment's)."""
     seg = np.diff(pts, axis=0)
     seg = np.concatenate([seg, seg[-1:]])
     yaw = np.arctan2(seg[:, 1], seg[:, 0])
-    beside = pts + np.sign(lat) * lane_width_m * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
-    return np.concatenate([beside, past])
+    return pts + offset_m * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
 
 
 OWN_LANE_TRACE_M = 90.0  # a lane traced this far "goes on" (the scene's road points reach 100 m)
