@@ -194,6 +194,20 @@ def constant_velocity_step(veh: torch.Tensor, step_s: float) -> torch.Tensor:
     return d
 
 
+def constant_accel_step(veh: torch.Tensor, accel: torch.Tensor, step_s: float) -> torch.Tensor:
+    """Every vehicle straight ahead, keeping its acceleration accel [..., A] (scaled units per
+    second) for step_s seconds, its speed held within [0, max(its speed, its speed limit)]
+    (exact: once the speed reaches a bound it stays there) -> delta [B, A, 4]."""
+    v, a = veh[..., 3], accel.expand_as(veh[..., 3])
+    v1 = torch.minimum((v + a * step_s).clamp_min(0.0), torch.maximum(v, veh[..., 6]))
+    safe = torch.where(a == 0, torch.ones_like(a), a)
+    tc = torch.where(a == 0, torch.full_like(a, step_s), ((v1 - v) / safe).clamp(0.0, step_s))  # until the bound
+    d = torch.zeros(*veh.shape[:-1], 4, dtype=veh.dtype, device=veh.device)
+    d[..., 0] = v * tc + 0.5 * a * tc * tc + v1 * (step_s - tc)
+    d[..., 3] = v1 - v
+    return d
+
+
 def pedestrian_hits(ego: torch.Tensor, peds_m: torch.Tensor | None, t_s: float, scale: float,
                     prev_ego: torch.Tensor | None = None, step_s: float = 0.5, substeps: int = 1,
                     margin_m: float = 0.0) -> torch.Tensor:

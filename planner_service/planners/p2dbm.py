@@ -45,6 +45,7 @@ from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 OTHERS = ("reactive", "open_loop", "constant_velocity")
+ACCEL_WINDOW_S = 0.5  # cv_accel: the others' acceleration is their change of speed over this much of the past
 KEEP_LANE_STOP_GAP_M = 5.0  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
 
 
@@ -75,6 +76,12 @@ class P2DBMConfig:
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
     cv_steps: int = 0  # ... for their first cv_steps steps only, then they react (a reaction time; 0 = all T steps)
+    cv_accel: bool = False
+    """Ours (off: the cv samples keep speed): in the cv_samples the others also keep the
+    acceleration measured over the last ACCEL_WINDOW_S of scenes the planner was sent (speed
+    within [0, max(speed, limit)]). The model sees one state per vehicle: it cannot tell a car
+    that starts from a queue from one that stops in it, and a car it has crawling beside the
+    ego was often pulling away."""
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     rollout_chunk: int = 0
@@ -162,7 +169,7 @@ class Candidates:
     is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed);
     cv [B]: the rollouts whose other vehicles keep their speed and heading instead (the last
     cfg.cv_samples of every candidate's N samples: a check against drivers that do not react
-    as the model predicts)."""
+    as the model predicts); with accel [A], their acceleration as well."""
 
     z: Any
     fixed: Any
@@ -170,6 +177,7 @@ class Candidates:
     plans: np.ndarray
     samples: int
     cv: Any = None
+    accel: Any = None  # [A] every vehicle's measured acceleration (scaled units / s) for the cv samples (cv_accel)
 
 
 @dataclass
@@ -185,6 +193,39 @@ class SearchTrace:
     best: int
     rollouts_xy: np.ndarray
     rollouts_mask: np.ndarray
+
+
+class SpeedHistory:
+    """The other vehicles' speeds over the last ACCEL_WINDOW_S of scenes, by vehicle id (cv_accel)."""
+
+    def __init__(self) -> None:
+        self._t: list[float] = []
+        self._v: list[dict[int, float]] = []
+
+    def add(self, scene: Scene) -> None:
+        if self._t and scene.t_s <= self._t[-1]:  # a new episode, or a scene sent twice
+            self.__init__()
+        ids = scene.vehicle_ids[scene.vehicles_mask]
+        self._t.append(float(scene.t_s))
+        self._v.append(dict(zip(ids.tolist(), scene.vehicles[scene.vehicles_mask, 3].tolist())))
+        while self._t[0] < scene.t_s - ACCEL_WINDOW_S - 1e-6:
+            self._t.pop(0)
+            self._v.pop(0)
+
+    def accel(self, t_s: float, ids: np.ndarray) -> np.ndarray:
+        """-> [len(ids)] m/s^2: each vehicle's change of speed from the oldest kept scene in
+        which it was seen to the newest (0 for one seen once, or never)."""
+        out = np.zeros(len(ids))
+        if len(self._t) < 2 or abs(self._t[-1] - t_s) > 1e-6:
+            return out
+        now = self._v[-1]
+        for j, i in enumerate(ids.tolist()):
+            if i in now:
+                for t, v in zip(self._t[:-1], self._v[:-1]):
+                    if i in v:
+                        out[j] = (now[i] - v[i]) / (t_s - t)
+                        break
+        return out
 
 
 @dataclass
@@ -306,7 +347,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     approximation switches (rollout_chunk, rollout_threads, reactive_radius_m, reach_margin_m)."""
     import torch
 
-    from planner_service.world_model import advance, constant_velocity_step, replay_step
+    from planner_service.world_model import advance, constant_accel_step, constant_velocity_step, replay_step
 
     f = fc.feats
     B, A = cand.z.shape
@@ -349,7 +390,8 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], step_s)], 1)
         elif cv.any() and (cfg.cv_steps == 0 or t < cfg.cv_steps):
             delta = delta.clone()
-            delta[cv, 1:] = constant_velocity_step(veh[cv, 1:], step_s)
+            delta[cv, 1:] = (constant_velocity_step(veh[cv, 1:], step_s) if cand.accel is None
+                             else constant_accel_step(veh[cv, 1:], cand.accel[1:], step_s))
         if cfg.hold_neighbours:  # ours: no yielding to a cut-in before the ego is in their lane
             delta = hold_neighbours(veh, delta, vmask, model.fc.scale_m, step_s)
         nxt = advance(veh, delta * vmask[..., None])
@@ -502,11 +544,13 @@ class P2DBMPlanner(Planner):
         self._held: _Held | None = None
         self.last_search: SearchTrace | None = None
         self.step_s = self.model.fc.step_s
+        self._speeds = SpeedHistory()
 
     def reset(self, run_id: str, seed: int) -> None:
         self._gen = self._torch.Generator().manual_seed(int(seed))
         self._held = None
         self.last_search = None
+        self._speeds = SpeedHistory()
 
     def info(self) -> dict[str, Any]:
         cfg = asdict(self.cfg)
@@ -540,6 +584,9 @@ class P2DBMPlanner(Planner):
                     self._gen.set_state(gen_state)
                 fc = forecast(self.model, sc, reselect)  # 1.
                 cand = propose(fc, sc, c, scale, step_s, self._gen)  # 2.
+                if c.cv_accel and c.cv_samples:
+                    ids = fc.feats["veh_ids"][0].numpy()
+                    cand.accel = self._torch.as_tensor(self._speeds.accel(sc.t_s, ids) / scale, dtype=self._torch.float32)
                 states = simulate(self.model, fc, cand, steps, c.others, step_s,
                                   judge if c.prune_collided else None, c)  # 3.
                 B = cand.z.shape[0]
@@ -569,6 +616,8 @@ class P2DBMPlanner(Planner):
     # ---- the MPC ----
     def plan(self, scene: Scene) -> Target:
         t0 = time.perf_counter()
+        if self.cfg.cv_accel:
+            self._speeds.add(scene)
         held = self._held
         if held is not None and scene.seq - held.seq < self.cfg.replan_every and scene.seq > held.seq:
             return self._follow(held, scene, t0)
