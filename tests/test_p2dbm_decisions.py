@@ -137,6 +137,49 @@ def test_constant_velocity_samples_hold_the_others_speed_for_cv_steps(cv_steps, 
     assert torch.allclose(x[~cand.cv], torch.tensor(0.0), atol=1e-4)
 
 
+@pytest.mark.parametrize("accel, moved_m", [(2.0, 5.0 * 2 + 0.5 * 2.0 * 4), (-5.0, 5.0 * 5.0 / (2 * 5.0)), (10.0, 8 * 2.5 + 2.5)])
+def test_constant_acceleration_samples_keep_the_measured_acceleration(accel, moved_m):
+    """cv_accel: in the extra sample the other car (5 m/s, limit 13.9 m/s) keeps its measured
+    acceleration for cv_steps = 4 steps (2 s), its speed within [0, limit], then reacts (stands):
+    +2 m/s^2 goes 14 m; -5 m/s^2 stops after 2.5 m; +10 m/s^2 reaches the limit after
+    0.89 s and goes 5 * 0.89 + 5 * 0.89^2 + 13.9 * 1.11 m."""
+    scene = road_scene()
+    scene.vehicles[1, 3] = 5.0
+    if accel == 10.0:
+        tc = (13.9 - 5.0) / 10.0
+        moved_m = 5.0 * tc + 0.5 * 10.0 * tc * tc + 13.9 * (2.0 - tc)
+    model = StubModel([(5.0, 0.0, 0.0, 0.0)] * 8)
+    cfg = P2DBMConfig(samples=2, cv_samples=1, cv_steps=4, cv_accel=True, plan_steps=8)
+    fc = p2dbm.forecast(model, scene)
+    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
+    cand.accel = torch.tensor([0.0, accel]) / FC.scale_m
+    states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s, cfg=cfg)
+    x = states[-1, :, 1, 0] * FC.scale_m - 30.0
+    assert torch.allclose(x[cand.cv], torch.tensor(moved_m), atol=1e-3)
+    assert torch.allclose(x[~cand.cv], torch.tensor(0.0), atol=1e-4)
+
+
+def test_speed_history_measures_the_acceleration_by_vehicle_id():
+    """Vehicle 7 speeds up by 0.2 m/s per 0.1 s tick (2 m/s^2) and vehicle 9 appears late: the
+    change over the last 0.5 s is 2 m/s^2 for 7, 0 for 9 (seen once) and for an unknown id; a new
+    episode (time going back) starts over."""
+    hist = p2dbm.SpeedHistory()
+    for k in range(10):
+        s = road_scene()
+        s.t_s, s.seq = 0.1 * k, k
+        s.vehicle_ids[1], s.vehicles[1, 3] = 7, 1.0 + 0.2 * k
+        if k == 9:
+            s.vehicles[2], s.vehicles_mask[2], s.vehicle_ids[2] = s.vehicles[1], True, 9
+        hist.add(s)
+    a = hist.accel(0.9, np.array([7, 9, 3]))
+    assert np.allclose(a, [2.0, 0.0, 0.0], atol=1e-4)
+    assert np.allclose(hist.accel(0.8, np.array([7])), 0.0)  # only for the newest scene
+    s = road_scene()
+    s.vehicle_ids[1] = 7
+    hist.add(s)  # t = 0 again: a new episode
+    assert np.allclose(hist.accel(0.0, np.array([7])), 0.0)
+
+
 @pytest.mark.parametrize("stop_mps2", [0.0, 3.0])
 def test_lane_keeping_stands_before_a_junction_the_route_leaves_it_for(stop_mps2):
     """The route changes to the left lane at once; the ego's own lane goes on through a
