@@ -46,7 +46,8 @@ from planner_service.wire import Scene, Target
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 OTHERS = ("reactive", "open_loop", "constant_velocity")
 ACCEL_WINDOW_S = 0.5  # cv_accel: the others' acceleration is their change of speed over this much of the past
-KEEP_LANE_STOP_GAP_M = 5.0  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
+KEEP_LANE_STOP_GAP_M = 5.0
+KEEP_LANE_DEADLINE_M = 30.0  # keep_lane_deadline: the stretch before the junction over which the penalty grows  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,13 @@ class P2DBMConfig:
     at this rate to stand KEEP_LANE_STOP_GAP_M before that junction instead of driving
     through it: waiting for a gap at the last point a lane change is possible is the only
     way to stay on the route."""
+    keep_lane_deadline: float = 0.0
+    """Ours (0 = off): where the lane-keeping proposals' lane goes on through a junction ahead that
+    the route reaches in another lane, each of them loses this much of its value in proportion
+    to how much of the last KEEP_LANE_DEADLINE_M before that junction it has used up by the end
+    of the horizon (0 short of that stretch, the full weight at the junction): keeping the lane
+    at speed beside the car one needs to get behind scores best over 4 s and misses the exit
+    after them."""
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
@@ -177,6 +185,7 @@ class Candidates:
     plans: np.ndarray
     samples: int
     cv: Any = None
+    offset: Any = None  # [C] added to every candidate's value (keep_lane_deadline); None = 0
     accel: Any = None  # [A] every vehicle's measured acceleration (scaled units / s) for the cv samples (cv_accel)
 
 
@@ -292,6 +301,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         plans.append(np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1))
         ego_modes += list(range(K))
     n_prop = 0
+    offset = None  # [proposals so far] keep_lane_deadline's value offsets
     if cfg.proposals:
         route = scene.route[scene.route_mask, :2]
         limit = float(scene.vehicles[0, 6])
@@ -304,11 +314,17 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
             if leaves_lane(route, lane, ahead):
                 keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))
+                length = float(np.sum(np.hypot(*np.diff(lane, axis=0).T)))
                 if cfg.keep_lane_stop_mps2 > 0 and at_junction:
-                    length = float(np.sum(np.hypot(*np.diff(lane, axis=0).T)))
                     keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
                                    stop_decel_mps2=cfg.keep_lane_stop_mps2)
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
+                if cfg.keep_lane_deadline and at_junction:
+                    offset = np.zeros(sum(len(q) for q in prop))
+                    travelled = np.hypot(*np.diff(np.concatenate([np.zeros((len(prop[-1]), 1, 2)), prop[-1][:, :T, :2]], 1),
+                                                  axis=1).transpose(2, 0, 1)).sum(1)  # [keep] metres along the lane
+                    used = np.clip(1.0 - (length - travelled) / KEEP_LANE_DEADLINE_M, 0.0, 1.0)
+                    offset[-len(prop[-1]):] = -cfg.keep_lane_deadline * used
                 nxt = next_lane_toward(route, lane, lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
@@ -336,7 +352,10 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
     if n_prop:
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
         fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
-    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv)
+    if offset is not None:  # the proposals come last; later ones (next lane, lane end) get none
+        offset = np.concatenate([np.zeros(C - n_prop), offset, np.zeros(n_prop - len(offset))])
+    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv,
+                      offset=offset)
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
@@ -592,7 +611,8 @@ class P2DBMPlanner(Planner):
                 B = cand.z.shape[0]
                 vmask = fc.feats["veh_mask"].expand(B, -1)
                 returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
-                runs.append((fc, cand, states, select(returns, cand.samples, c.worst_weight)[1]))
+                values = select(returns, cand.samples, c.worst_weight)[1]
+                runs.append((fc, cand, states, values if cand.offset is None else values + cand.offset.astype(values.dtype)))
             values = np.concatenate([r[3] for r in runs])
             plans = np.concatenate([r[1].plans for r in runs])
             best = int(np.argmax(values))  # 5.
