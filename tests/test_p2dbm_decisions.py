@@ -213,3 +213,24 @@ def test_worst_weight_prefers_the_candidate_that_is_safe_in_every_draw():
     assert best == 1 and values.tolist() == [-0.875, 2.5]
     with pytest.raises(ValueError, match="worst_weight"):
         P2DBMConfig(worst_weight=1.5)
+
+
+def test_lane_keeping_loses_value_as_it_uses_up_the_stretch_before_the_junction():
+    """keep_lane_deadline: the route changes to the left lane at once and the ego's own lane goes
+    through a junction from x = 40 m (the trace ends at 36 m). Keeping 10 m/s for 4 s ends past
+    the junction (the full weight); braking at 7 m/s^2 stands after 7.1 m, 28.9 m short of the
+    trace's end, of the 30 m stretch (a 4 % share); the route proposal pays nothing."""
+    scene = road_scene()
+    scene.vehicles_mask[1] = False
+    scene.road[:40][scene.road[:40, 0] >= 40.0, 4] = 1.0
+    scene.route[:, 1] = np.where(scene.route[:, 0] >= 8.0, 3.5, scene.route[:, 0] / 8.0 * 3.5)
+    base = dict(samples=1, plan_steps=8, learned_modes=False, proposals=True, accels_mps2=(0.0,),
+                keep_lane_accels_mps2=(-7.0, 0.0))
+    fc = p2dbm.forecast(StubModel([(0.0, 0.0, 0.0, 0.0)]), scene)
+    cand = p2dbm.propose(fc, scene, P2DBMConfig(**base, keep_lane_deadline=4.0), FC.scale_m, FC.step_s,
+                         torch.Generator().manual_seed(0))
+    travelled = float(np.hypot(*cand.plans[1, 7, :2]))  # braking: stands on the lane (a straight line)
+    assert 6.5 < travelled < 7.5
+    assert np.allclose(cand.offset, [0.0, -4.0 * (1.0 - (36.0 - travelled) / 30.0), -4.0], atol=0.05)
+    off = p2dbm.propose(fc, scene, P2DBMConfig(**base), FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
+    assert off.offset is None  # off: no offsets
