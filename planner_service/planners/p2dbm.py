@@ -46,8 +46,8 @@ from planner_service.wire import Scene, Target
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 OTHERS = ("reactive", "open_loop", "constant_velocity")
 ACCEL_WINDOW_S = 0.5  # cv_accel: the others' acceleration is their change of speed over this much of the past
-KEEP_LANE_STOP_GAP_M = 5.0
-KEEP_LANE_DEADLINE_M = 30.0  # keep_lane_deadline: the stretch before the junction over which the penalty grows  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
+KEEP_LANE_STOP_GAP_M = 5.0  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
+KEEP_LANE_DEADLINE_M = 30.0  # keep_lane_deadline: the stretch before the junction over which the penalty grows
 
 
 @dataclass(frozen=True)
@@ -636,7 +636,7 @@ class P2DBMPlanner(Planner):
     # ---- the MPC ----
     def plan(self, scene: Scene) -> Target:
         t0 = time.perf_counter()
-        if self.cfg.cv_accel:
+        if getattr(self.cfg, "cv_accel", False):  # (the cvae planner's config has no such switch)
             self._speeds.add(scene)
         held = self._held
         if held is not None and scene.seq - held.seq < self.cfg.replan_every and scene.seq > held.seq:
