@@ -202,3 +202,28 @@ def test_where_the_lane_ends_and_the_route_jumps_the_merge_lane_is_the_lane_besi
     assert merge_lane(np.stack([xs, np.zeros_like(xs)], 1), lane, 3.5, 60.0).size == 0  # the route goes straight on
     long_lane, _ = trace_lane(two_lanes())
     assert merge_lane(route, long_lane, 3.5, 60.0).size == 0  # the lane goes on
+
+
+def test_curve_speed_cap_slows_for_a_bend_and_not_for_a_lane_change_jump():
+    """curve_lat_accel_mps2 = 3: a half circle of radius 15 m from 40 m ahead caps the speed at
+    sqrt(3 x 15) = 6.7 m/s, braking at 3 m/s^2 from where that is needed (13.9 m/s is kept for
+    the first 1.5 s, then every step is slower); a route whose lanes connect with a 5 m
+    sideways jump within 2 m (the on-ramps) keeps its speed; off, nothing changes."""
+    import numpy as np
+
+    from planner_service.planners.route_proposals import ProposalConfig, curve_speed_cap, route_proposals, _polyline
+
+    xs = np.arange(0.0, 40.0, 2.0)
+    th = np.linspace(0.0, np.pi, 40)
+    bend = np.concatenate([np.stack([xs, 0 * xs], 1), np.stack([40 + 15 * np.sin(th), 15 - 15 * np.cos(th)], 1)])
+    q, cap = curve_speed_cap(*_polyline(bend), 3.0, 3.0)
+    on_arc = (q > 40 + 20) & (q < 40 + 15 * np.pi - 20)  # both chords on the arc (the route ends with it)
+    assert np.allclose(cap[on_arc], np.sqrt(3.0 * 15.0), rtol=0.1)
+    v = route_proposals(bend, 13.9, 13.9, 8, 0.5, ProposalConfig(accels_mps2=(0.0,), curve_lat_accel_mps2=3.0))[0, :, 3]
+    assert np.allclose(v[:3], 13.9) and np.all(np.diff(v[3:]) < 0) and v[-1] < 8.0
+    off = route_proposals(bend, 13.9, 13.9, 8, 0.5, ProposalConfig(accels_mps2=(0.0,)))[0, :, 3]
+    assert np.allclose(off, 13.9)
+    x2 = np.arange(0.0, 100.0, 2.0)
+    jump = np.stack([x2, np.where(x2 < 30, 0.0, 5.0)], 1)
+    v = route_proposals(jump, 13.0, 13.9, 8, 0.5, ProposalConfig(accels_mps2=(0.0,), curve_lat_accel_mps2=3.0))[0, :, 3]
+    assert np.allclose(v, 13.0)

@@ -80,6 +80,7 @@ class P2DBMConfig:
     at speed beside the car one needs to get behind scores best over 4 s and misses the exit
     after them."""
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
+    curve_lat_accel_mps2: float = 0.0  # proposals slow for bends to sqrt(this / curvature) (ProposalConfig; ours; 0 = off)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
     hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
     cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
@@ -142,7 +143,8 @@ class P2DBMConfig:
 
     @property
     def proposal_config(self) -> ProposalConfig:
-        return ProposalConfig(self.accels_mps2, self.lateral_offsets_m, track=Tracker() if self.track_proposals else None)
+        return ProposalConfig(self.accels_mps2, self.lateral_offsets_m, curve_lat_accel_mps2=self.curve_lat_accel_mps2,
+                              track=Tracker() if self.track_proposals else None)
 
 
 def _floats(v: Any) -> tuple[float, ...]:

@@ -19,6 +19,7 @@ import numpy as np
 from planner_service import kinematics as kin
 
 _FINE_DT_S = 0.1  # integration step of the speed profiles
+CURVE_WINDOW_M = 20.0  # curve_lat_accel_mps2: the chords behind and ahead of a point are this long
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,14 @@ class ProposalConfig:
     """A profile that would travel farther than stop_at_m brakes at stop_decel_mps2 (harder,
     down to the ego's 7 m/s^2, where it must) so as to stand there: the lane-keeping proposals
     where the route leaves the lane at a junction ahead (ours)."""
+    curve_lat_accel_mps2: float = 0.0
+    """0 = off. Where the path bends, the speed stays within sqrt(this / curvature), reached
+    in time by braking at curve_brake_mps2 (harder, down to the ego's limit, where it must).
+    The curvature is the angle between the chords over CURVE_WINDOW_M of path behind and ahead
+    of a point, over CURVE_WINDOW_M: a lane change's S (the on-ramps' 5 m sideways jump) bends
+    the chords by at most 14 degrees and sets no cap below 15 m/s at 3 m/s^2; a roundabout's
+    or a junction's bend does (ours)."""
+    curve_brake_mps2: float = 3.0
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
     drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
@@ -49,6 +58,8 @@ class ProposalConfig:
     def __post_init__(self) -> None:
         if not self.accels_mps2 or not self.lateral_offsets_m:
             raise ValueError("at least one acceleration and one lateral offset")
+        if self.curve_lat_accel_mps2 < 0 or self.curve_brake_mps2 <= 0:
+            raise ValueError("curve_lat_accel_mps2 must be >= 0 and curve_brake_mps2 > 0")
         if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0 or self.stop_decel_mps2 <= 0:
             raise ValueError("lateral_time_s, lateral_min_dist_m and stop_decel_mps2 must be positive")
 
@@ -165,6 +176,41 @@ def smooth_route(route_xy: np.ndarray, sigma_m: float, spacing_m: float = 1.0) -
     return np.stack([np.convolve(ext[:, 0], k, "valid"), np.convolve(ext[:, 1], k, "valid")], 1)
 
 
+def curve_speed_cap(pts: np.ndarray, s: np.ndarray, lat_accel_mps2: float, brake_mps2: float,
+                    spacing_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """-> (arc lengths q [n] every spacing_m, the speed cap [n] m/s there): sqrt(lat_accel /
+    curvature), the curvature being the angle between the chords CURVE_WINDOW_M behind and ahead
+    of each point over CURVE_WINDOW_M (0 within a window of the path's ends), then lowered so
+    that every later cap is reached by braking at brake_mps2."""
+    q = np.arange(0.0, s[-1] + 1e-9, spacing_m)
+    xy, _ = _along(pts, s, q)
+    i = np.arange(len(q))
+    w = int(round(CURVE_WINDOW_M / spacing_m))
+    a, b = xy[np.minimum(i + w, len(q) - 1)] - xy, xy - xy[np.maximum(i - w, 0)]  # the chords ahead and behind
+    turn = np.abs((np.arctan2(a[:, 1], a[:, 0]) - np.arctan2(b[:, 1], b[:, 0]) + np.pi) % (2 * np.pi) - np.pi)
+    turn = np.where((np.hypot(*a.T) > 0.5 * CURVE_WINDOW_M) & (np.hypot(*b.T) > 0.5 * CURVE_WINDOW_M), turn, 0.0)
+    kappa = turn / CURVE_WINDOW_M  # the chords' midpoints lie one window apart
+    cap = np.sqrt(lat_accel_mps2 / np.maximum(kappa, 1e-6))
+    for i in range(len(cap) - 2, -1, -1):  # brake in time for every later cap
+        cap[i] = min(cap[i], math.sqrt(cap[i + 1] ** 2 + 2.0 * brake_mps2 * spacing_m))
+    return q, cap
+
+
+def _capped(v: np.ndarray, v0: float, s0: float, q_cap: np.ndarray, cap: np.ndarray,
+            hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
+    """The speed profile v [F] (from v0 at arc length s0) kept within the cap at the point
+    reached, braking at most at hard_mps2."""
+    out = np.empty_like(v)
+    prev, pos = float(v0), float(s0)
+    for k in range(len(v)):
+        limit = float(np.interp(pos, q_cap, cap))
+        vk = min(float(v[k]), max(limit, prev - hard_mps2 * _FINE_DT_S))
+        vk = max(vk, 0.0)
+        pos += 0.5 * (vk + prev) * _FINE_DT_S
+        out[k], prev = vk, vk
+    return out
+
+
 def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
                     cfg: ProposalConfig = ProposalConfig()) -> np.ndarray:
     """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
@@ -178,12 +224,16 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     t_fine = np.arange(1, n_fine + extra + 1) * _FINE_DT_S  # [F (+ extra)]
     out = np.zeros((cfg.count, steps, 4))
     lat_dist = max(speed_mps * cfg.lateral_time_s, cfg.lateral_min_dist_m)
+    if cfg.curve_lat_accel_mps2 > 0:
+        q_cap, cap = curve_speed_cap(pts, s, cfg.curve_lat_accel_mps2, cfg.curve_brake_mps2)
     c = 0
     for offset in cfg.lateral_offsets_m:
         for a in cfg.accels_mps2:
             v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
             if cfg.stop_at_m < math.inf:
                 v = stop_before(v, speed_mps, cfg.stop_at_m, cfg.stop_decel_mps2)
+            if cfg.curve_lat_accel_mps2 > 0:
+                v = _capped(v, speed_mps, s0, q_cap, cap)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
