@@ -200,12 +200,17 @@ def _capped(v: np.ndarray, v0: float, s0: float, q_cap: np.ndarray, cap: np.ndar
             hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
     """The speed profile v [F] (from v0 at arc length s0) kept within the cap at the point
     reached, braking at most at hard_mps2."""
+    return _within(v, v0, lambda pos, prev: float(np.interp(pos, q_cap, cap)), hard_mps2, s0)
+
+
+def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: float = 0.0) -> np.ndarray:
+    """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0 at arc length start_m),
+    each step at most limit(arc length reached, previous speed) but never braking harder than
+    hard_mps2, and never below 0 (the loop of stop_before and _capped)."""
     out = np.empty_like(v)
-    prev, pos = float(v0), float(s0)
+    prev, pos = float(v0), float(start_m)
     for k in range(len(v)):
-        limit = float(np.interp(pos, q_cap, cap))
-        vk = min(float(v[k]), max(limit, prev - hard_mps2 * _FINE_DT_S))
-        vk = max(vk, 0.0)
+        vk = max(0.0, min(float(v[k]), max(limit(pos, prev), prev - hard_mps2 * _FINE_DT_S)))
         pos += 0.5 * (vk + prev) * _FINE_DT_S
         out[k], prev = vk, vk
     return out
@@ -261,15 +266,11 @@ def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
     stands before it has travelled stop_m: at most sqrt(2 decel (stop_m - travelled)) (and
     no step past the point), reached at up to hard_mps2 (the ego's braking limit) where the
     cap falls faster than that (then it may stand beyond stop_m)."""
-    out = np.empty_like(v)
-    travelled, prev = 0.0, float(v0)
-    for k in range(len(v)):
+    def cap(travelled: float, prev: float) -> float:
         left = stop_m - travelled
-        cap = min(math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))  # no overshoot
-        vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
-        travelled += 0.5 * (vk + prev) * _FINE_DT_S
-        out[k], prev = vk, vk
-    return out
+        return min(math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))  # no overshoot
+
+    return _within(v, v0, cap, hard_mps2)
 
 
 def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> np.ndarray:
