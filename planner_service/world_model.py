@@ -50,6 +50,12 @@ class RewardConfig:
     crawl into the gap they saw), where the learned model has them keep their distance."""
     ped_substeps: int = 5
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
+    veh_substeps: int = 1
+    """Ours (1 = the paper: vehicles are tested at the model's 0.5 s steps only): vehicle hits
+    are also tested at veh_substeps - 1 poses in between, every vehicle moved linearly in
+    position and heading from its previous state (see `vehicle_hits`). An ego that cuts in
+    6 m/s faster than a queue moves 3 m past it per step: the corner that clips a car's nose in
+    between is never seen at the steps alone."""
     ped_margin_m: float = 0.0
     offroad_margin_m: float = 0.5
     """Our addition (not in the paper): a rollout whose ego centre is this far outside every
@@ -66,8 +72,8 @@ class RewardConfig:
     a crossing lane's nearer point."""
 
     def __post_init__(self) -> None:
-        if self.ped_substeps < 1:
-            raise ValueError("ped_substeps must be >= 1")
+        if self.ped_substeps < 1 or self.veh_substeps < 1:
+            raise ValueError("ped_substeps and veh_substeps must be >= 1")
         if min(self.front_margin_m, self.front_headway_s, self.front_closing_s) < 0:
             raise ValueError("front_margin_m, front_headway_s and front_closing_s must be >= 0")
         if not 0 < self.discount <= 1:
@@ -146,21 +152,7 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     """Reward of a new state. -> (reward [B] without the collision term, collided [B] (a
     collision, or off the road when `road` [R, 5] (`road_tensor`) is given), terms)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
-    boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
-    ego = boxes[:, :1]
-    if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
-        grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=veh.device)
-        ego = ego + grow
-    others = boxes[:, 1:]
-    if cfg.front_margin_m or cfg.front_headway_s or cfg.front_closing_s:  # the others' boxes reach ahead (ours)
-        v_other = m[:, 1:, 3].clamp_min(0.0)  # [B, A-1]
-        ahead = (cfg.front_margin_m + cfg.front_headway_s * v_other
-                 + cfg.front_closing_s * (v_other - m[:, :1, 3]).clamp_min(0.0))  # metres
-        yaw = others[..., 2]
-        others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
-                              yaw, others[..., 3] + ahead, others[..., 4]], -1)
-    hit = boxes_overlap(ego, others) & vmask[:, 1:]
-    collided = hit.any(-1)
+    collided = vehicle_hits(m, vmask, cfg)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
@@ -176,6 +168,45 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     r_lane = 1.0 - lane_deviation_m(m[:, 0, :2], route_xy_m).abs() / cfg.lane_norm_m
     reward = cfg.speed * r_speed + cfg.lane * r_lane
     return reward, collided, {"speed": r_speed, "lane": r_lane}
+
+
+def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+    """[B] the ego's box overlaps another valid vehicle's; m [B, A, >= 6] states in metres
+    (x, y, yaw, speed, length, width), the ego first; cfg's margins (ours) grow the boxes."""
+    boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
+    ego = boxes[:, :1]
+    if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
+        grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=m.device)
+        ego = ego + grow
+    others = boxes[:, 1:]
+    if cfg.front_margin_m or cfg.front_headway_s or cfg.front_closing_s:  # the others' boxes reach ahead (ours)
+        v_other = m[:, 1:, 3].clamp_min(0.0)  # [B, A-1]
+        ahead = (cfg.front_margin_m + cfg.front_headway_s * v_other
+                 + cfg.front_closing_s * (v_other - m[:, :1, 3]).clamp_min(0.0))  # metres
+        yaw = others[..., 2]
+        others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
+                              yaw, others[..., 3] + ahead, others[..., 4]], -1)
+    return (boxes_overlap(ego, others) & vmask[:, 1:]).any(-1)
+
+
+def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, scale: float,
+                         cfg: RewardConfig) -> torch.Tensor:
+    """[B] a vehicle hit at one of the cfg.veh_substeps - 1 poses strictly between the scaled
+    states prev and veh [B, A, 7] (every vehicle moved linearly in position and by the shorter
+    turn in heading; sizes kept); all False when veh_substeps is 1."""
+    hit = torch.zeros(veh.shape[0], dtype=torch.bool, device=veh.device)
+    if cfg.veh_substeps <= 1:
+        return hit
+    k = torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
+    a, b = prev[..., :6] * k, veh[..., :6] * k
+    turn = torch.remainder(b[..., 2] - a[..., 2] + math.pi, 2 * math.pi) - math.pi
+    for i in range(1, cfg.veh_substeps):
+        f = i / cfg.veh_substeps
+        m = a + f * (b - a)
+        m[..., 2] = a[..., 2] + f * turn
+        m[..., 4:6] = b[..., 4:6]
+        hit = hit | vehicle_hits(m, vmask, cfg)
+    return hit
 
 
 def replay_step(prev: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
@@ -275,7 +306,7 @@ class Judge:
         """[B] a collision with a vehicle or pedestrian, or the ego off the road, on the step
         from state prev to state veh (step t)."""
         _, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        return coll | self._peds(prev, veh, t)
+        return coll | self._peds(prev, veh, t) | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc)
 
     def progress_m(self, veh: torch.Tensor) -> torch.Tensor:
         return route_progress_m(veh[:, 0, :2] * self.scale, self.route_xy_m)
@@ -285,7 +316,7 @@ class Judge:
         """-> (reward [B] without the collision term, collided [B], progress along the route [B]
         (None unless rc.progress))."""
         r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        coll = coll | self._peds(prev, veh, t)
+        coll = coll | self._peds(prev, veh, t) | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc)
         s = None
         if self.rc.progress:
             s = self.progress_m(veh)

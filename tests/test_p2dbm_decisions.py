@@ -121,6 +121,38 @@ def test_a_pedestrian_between_two_steps_is_hit():
     assert pedestrian_hits(ego1, ped, 0.5, s, prev_ego=ego0, step_s=0.5, substeps=5)
 
 
+def test_a_corner_clipped_between_two_steps_is_hit():
+    """An ego 6 m/s faster than a queue car cuts in ahead of it, moving 3 m along and 1 m
+    across per 0.5 s step: at both steps the boxes are apart, half-way between the ego's rear
+    corner overlaps the car's nose. The test at the steps misses it, veh_substeps=5 catches
+    it; a heading that wraps at +-pi is interpolated the short way round (no false hit)."""
+    from planner_service.world_model import Judge, vehicle_hits_between
+
+    s = FC.scale_m
+
+    def state(ego_x, ego_y, yaw=0.0, other_x=0.0, other_y=2.6):
+        v = torch.zeros(1, 2, 7)
+        v[0, 0] = torch.tensor([ego_x / s, ego_y / s, yaw, 7.0 / s, 4.5 / s, 1.8 / s, 13.9 / s])
+        v[0, 1] = torch.tensor([other_x / s, other_y / s, yaw, 1.0 / s, 4.5 / s, 1.8 / s, 13.9 / s])
+        return v
+
+    prev, nxt = state(2.0, 0.4), state(5.5, 1.4)  # ego rear at -0.25 -> 3.25; the car's nose at 2.25
+    vmask = torch.ones(1, 2, dtype=torch.bool)
+    judge = Judge(torch.zeros(0, 2), torch.zeros(0, 5), None, s, 0.5, RewardConfig())
+    judge5 = Judge(torch.zeros(0, 2), torch.zeros(0, 5), None, s, 0.5, RewardConfig(veh_substeps=5))
+    assert not judge.collided(prev, prev, vmask, 0) and not judge.collided(prev, nxt, vmask, 0)
+    assert judge5.collided(prev, nxt, vmask, 0)
+    assert bool(judge5.reward(prev, nxt, vmask, 0, None)[1])
+    # side by side in two lanes, facing -x across the +-pi seam: apart all along (turned the
+    # long way round, a quarter of the way the boxes would stand across the lanes and touch)
+    far, near = state(-5.0, 0.0, yaw=3.1, other_x=-5.0, other_y=2.2), state(-8.0, 0.0, yaw=-3.1, other_x=-8.0, other_y=2.2)
+    assert not vehicle_hits_between(far, near, vmask, s, RewardConfig(veh_substeps=5))
+    long_way = far + 0.25 * (near - far)
+    assert judge.collided(long_way, long_way, vmask, 0)
+    with pytest.raises(ValueError, match="veh_substeps"):
+        RewardConfig(veh_substeps=0)
+
+
 @pytest.mark.parametrize("cv_steps, moved_m", [(0, 8 * 2.5), (2, 2 * 2.5)])
 def test_constant_velocity_samples_hold_the_others_speed_for_cv_steps(cv_steps, moved_m):
     """The stub's other car never moves; in the extra constant-velocity sample it keeps its
