@@ -48,6 +48,16 @@ class RewardConfig:
     just ahead of a follower collides with that buffer: SUMO's drivers see the ego only once
     it is in their lane and then brake with their own reaction time (or accelerate from a
     crawl into the gap they saw), where the learned model has them keep their distance."""
+    lane_gap: bool = False
+    """Ours (off: the boxes alone): SUMO's own collision rule for our remote-controlled ego as
+    well. SUMO places the ego on the lane under its front-bumper centre and counts a collision
+    with a vehicle on that lane as soon as their gap along the lane is negative, however far
+    apart the two boxes still are sideways: an ego that cuts in at 16 degrees "hits" the car
+    whose nose is beside its rear the moment its front crosses the lane line (lane_drop_zipper
+    seed 165: the boxes 0.5 m apart). So a vehicle also counts as hit when the ego's front-
+    bumper centre lies within half its lane's width of the vehicle's axis (the lane read at the
+    road point nearest the vehicle at t = 0), the two headed within LANE_GAP_DEG of each other,
+    and the ego's length behind that point overlaps the vehicle's length along its axis."""
     ped_substeps: int = 5
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     veh_substeps: int = 1
@@ -148,11 +158,13 @@ def road_tensor(scene: Any) -> torch.Tensor:
 
 
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
-                cfg: RewardConfig, road: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+                cfg: RewardConfig, road: torch.Tensor | None = None,
+                lane_half_m: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """Reward of a new state. -> (reward [B] without the collision term, collided [B] (a
-    collision, or off the road when `road` [R, 5] (`road_tensor`) is given), terms)."""
+    collision, or off the road when `road` [R, 5] (`road_tensor`) is given), terms).
+    lane_half_m [A]: every vehicle's half lane width, for cfg.lane_gap (`lane_half_widths`)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
-    collided = vehicle_hits(m, vmask, cfg)
+    collided = vehicle_hits(m, vmask, cfg, lane_half_m)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
@@ -170,9 +182,37 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     return reward, collided, {"speed": r_speed, "lane": r_lane}
 
 
-def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+LANE_GAP_DEG = 30.0
+"""lane_gap: vehicles headed within this angle of the ego (a merge or a cut-in, not a crossing)."""
+
+
+def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float) -> torch.Tensor:
+    """[A] half the lane width at the road point nearest each vehicle of veh [A, >= 2] (scaled
+    positions); road [R, 5] `road_tensor`; 1.75 m (a 3.5 m lane) without road points."""
+    if road.shape[0] == 0:
+        return torch.full(veh.shape[:1], 1.75, device=veh.device)
+    return road[torch.cdist(veh[:, :2] * scale, road[:, :2]).argmin(-1), 3] / 2
+
+
+def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor) -> torch.Tensor:
+    """[B, A - 1] SUMO's lane-gap collision of the ego with each other vehicle (RewardConfig.
+    lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]."""
+    e, o = m[:, :1], m[:, 1:]
+    fx = e[..., 0] + 0.5 * e[..., 4] * torch.cos(e[..., 2]) - o[..., 0]  # the ego's front-bumper centre
+    fy = e[..., 1] + 0.5 * e[..., 4] * torch.sin(e[..., 2]) - o[..., 1]
+    c, s = torch.cos(o[..., 2]), torch.sin(o[..., 2])
+    along, across = c * fx + s * fy, -s * fx + c * fy  # ... in the other's frame
+    half = lane_half_m[..., 1:]
+    aligned = torch.cos(e[..., 2] - o[..., 2]) > math.cos(math.radians(LANE_GAP_DEG))
+    overlap = (along > -0.5 * o[..., 4]) & (along - e[..., 4] < 0.5 * o[..., 4])
+    return aligned & (across.abs() < half) & overlap
+
+
+def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig,
+                 lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
     """[B] the ego's box overlaps another valid vehicle's; m [B, A, >= 6] states in metres
-    (x, y, yaw, speed, length, width), the ego first; cfg's margins (ours) grow the boxes."""
+    (x, y, yaw, speed, length, width), the ego first; cfg's margins (ours) grow the boxes;
+    with cfg.lane_gap and lane_half_m [A] also SUMO's lane-gap rule (`lane_gap_hits`)."""
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
     ego = boxes[:, :1]
     if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
@@ -186,11 +226,14 @@ def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig) -> tor
         yaw = others[..., 2]
         others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
                               yaw, others[..., 3] + ahead, others[..., 4]], -1)
-    return (boxes_overlap(ego, others) & vmask[:, 1:]).any(-1)
+    hit = boxes_overlap(ego, others)
+    if cfg.lane_gap and lane_half_m is not None:
+        hit = hit | lane_gap_hits(m, lane_half_m)
+    return (hit & vmask[:, 1:]).any(-1)
 
 
 def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, scale: float,
-                         cfg: RewardConfig) -> torch.Tensor:
+                         cfg: RewardConfig, lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
     """[B] a vehicle hit at one of the cfg.veh_substeps - 1 poses strictly between the scaled
     states prev and veh [B, A, 7] (every vehicle moved linearly in position and by the shorter
     turn in heading; sizes kept); all False when veh_substeps is 1."""
@@ -205,7 +248,7 @@ def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Ten
         m = a + f * (b - a)
         m[..., 2] = a[..., 2] + f * turn
         m[..., 4:6] = b[..., 4:6]
-        hit = hit | vehicle_hits(m, vmask, cfg)
+        hit = hit | vehicle_hits(m, vmask, cfg, lane_half_m)
     return hit
 
 
@@ -290,6 +333,7 @@ class Judge:
     scale: float
     step_s: float
     rc: RewardConfig
+    lane_half_m: torch.Tensor | None = None  # [A] lane_gap's half lane widths, read at the first state judged
 
     @classmethod
     def of(cls, scene: Any, scale: float, step_s: float, rc: RewardConfig) -> "Judge":
@@ -298,6 +342,14 @@ class Judge:
                    road_tensor(scene),
                    torch.as_tensor(peds.astype("float32")) if len(peds) else None, scale, step_s, rc)
 
+    def _vehicles(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> (the step's reward without the collision term [B], collided [B]: a vehicle hit at
+        the new state or between (veh_substeps), or off the road)."""
+        if self.rc.lane_gap and self.lane_half_m is None:  # the vehicles keep their lanes' widths of t = 0
+            self.lane_half_m = lane_half_widths(prev[0], self.road, self.scale)
+        r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road, self.lane_half_m)
+        return r, coll | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc, self.lane_half_m)
+
     def _peds(self, prev: torch.Tensor, veh: torch.Tensor, t: int) -> torch.Tensor:
         return pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale, prev[:, 0], self.step_s,
                                self.rc.ped_substeps, self.rc.ped_margin_m)
@@ -305,8 +357,7 @@ class Judge:
     def collided(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, t: int) -> torch.Tensor:
         """[B] a collision with a vehicle or pedestrian, or the ego off the road, on the step
         from state prev to state veh (step t)."""
-        _, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        return coll | self._peds(prev, veh, t) | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc)
+        return self._vehicles(prev, veh, vmask)[1] | self._peds(prev, veh, t)
 
     def progress_m(self, veh: torch.Tensor) -> torch.Tensor:
         return route_progress_m(veh[:, 0, :2] * self.scale, self.route_xy_m)
@@ -315,8 +366,8 @@ class Judge:
                progress_prev_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """-> (reward [B] without the collision term, collided [B], progress along the route [B]
         (None unless rc.progress))."""
-        r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road)
-        coll = coll | self._peds(prev, veh, t) | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc)
+        r, coll = self._vehicles(prev, veh, vmask)
+        coll = coll | self._peds(prev, veh, t)
         s = None
         if self.rc.progress:
             s = self.progress_m(veh)

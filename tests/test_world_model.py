@@ -114,3 +114,36 @@ def test_limit_heading_deg_skips_a_crossing_lane_nearer_to_the_ego():
     _, _, aligned = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True, limit_heading_deg=45), road)
     assert torch.allclose(any_heading["speed"], torch.tensor([1.0 - 7.0 / 5.0]))
     assert torch.allclose(aligned["speed"], torch.ones(1))
+
+
+def test_lane_gap_counts_a_cut_in_as_sumo_does_and_a_crossing_car_not():
+    """SUMO's collision of lane_drop_zipper seed 165: the ego cuts in at 16 degrees, its front-
+    bumper centre just over the lane line, the car whose nose is beside its rear 0.5 m away
+    sideways. The boxes do not touch; SUMO's lane gap (the ego placed on the lane by its front)
+    is negative. The same with the ego's front still 0.2 m short of the line, or a car that
+    crosses the ego's path at a right angle, is no lane-gap hit."""
+    from planner_service.world_model import Judge, lane_gap_hits, lane_half_widths, vehicle_hits
+
+    def m(other_x, other_y, rel_yaw_deg):
+        return torch.tensor([[[0.0, 0.0, 0.0, 7.3, 4.5, 1.8],
+                              [other_x, other_y, math.radians(rel_yaw_deg), 0.5, 4.5, 1.8]]])
+
+    half, vmask = torch.tensor([1.75, 1.75]), torch.ones(1, 2, dtype=torch.bool)
+    crash = m(-2.98, 3.19, -15.7)
+    assert not vehicle_hits(crash, vmask, RewardConfig()) and not vehicle_hits(crash, vmask, RewardConfig(), half)
+    assert lane_gap_hits(crash, half).item() and vehicle_hits(crash, vmask, RewardConfig(lane_gap=True), half)
+    assert not lane_gap_hits(m(-2.98, 3.39, -15.7), half).item()  # the front 0.2 m short of the line
+    assert not lane_gap_hits(m(-2.98, 3.19, -15.7), torch.tensor([1.6, 1.6])).item()  # a 3.2 m lane
+    assert not lane_gap_hits(m(1.0, 3.0, -90.0), half).item()  # crossing ahead of the ego
+    assert not lane_gap_hits(m(-8.0, 3.19, -15.7), half).item()  # its nose behind the ego's length
+    # the judge reads each vehicle's lane width at the road point nearest it at t = 0
+    s = 10.0
+    start = torch.tensor([[[0.0, 0.0, 0.0, 0.73, 0.45, 0.18, 1.39], [-0.3, 0.33, 0.0, 0.05, 0.45, 0.18, 1.39]]])
+    end = start.clone()
+    end[0, 1, :3] = torch.tensor([-0.298, 0.319, math.radians(-15.7)])  # the crash above, scaled
+    for lane_m, hit in ((3.5, True), (3.2, False)):
+        road = torch.tensor([[0.0, 0.0, 0.0, 3.5, 13.9], [-3.0, 3.3, 0.0, lane_m, 13.9]])
+        assert lane_half_widths(start[0], road, s).tolist() == pytest.approx([1.75, lane_m / 2])
+        judge = Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(lane_gap=True, offroad_margin_m=99.0))
+        assert bool(judge.collided(start, end, vmask, 0)) == hit
+        assert not Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(offroad_margin_m=99.0)).collided(start, end, vmask, 0)
