@@ -304,15 +304,18 @@ class _Episode:
         """The outcome rules on the state after the step; the outcome once decided."""
         ego = self.ego
         ego_box = raw.veh[0, VEHICLE_BOX]
-        hits = self.world.ego_collisions()
-        hits += [raw.veh_ids[1 + i] for i in ego_hits(ego_box, raw.veh[1:, VEHICLE_BOX])]
+        sumo = self.world.ego_collisions()
         peds = ego_hits(ego_box, raw.pedestrians[:, PEDESTRIAN_BOX])
-        hits += [f"pedestrian{i}" for i in peds]
+        boxes = [raw.veh_ids[1 + i] for i in ego_hits(ego_box, raw.veh[1:, VEHICLE_BOX])] + [f"pedestrian{i}" for i in peds]
+        hits = sumo + boxes
         if hits and self.crash is None:
             first = sorted(set(hits))[0]  # the one the outcome's detail names first
             rows = {**dict(zip(raw.veh_ids, raw.veh)), **{f"pedestrian{i}": raw.pedestrians[i] for i in peds}}
             if first in rows:
-                self.crash = {"with": first, **collision_geometry(raw.veh[0], rows[first])}
+                # who saw it: SUMO (its lane-gap rule counts a cut-in as soon as the ego's front is
+                # on the other's lane, with the boxes still apart sideways), our box test, or both
+                self.crash = {"with": first, **collision_geometry(raw.veh[0], rows[first]),
+                              "reported_by": [name for name, ids in (("sumo", sumo), ("boxes", boxes)) if first in ids]}
         gd = goal_distance(ego.x_m, ego.y_m, self.scen.goal_xy_m)
         self.min_goal_m = min(self.min_goal_m, gd)
         return self.tracker.update(self.t_s, self.dt_s, ego.speed_mps, gd, hits,

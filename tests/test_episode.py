@@ -140,5 +140,6 @@ def test_a_crash_records_where_the_other_road_user_was():
     assert c["with"] in r.detail and c["kind"] in ("front", "rear", "left", "right")
     assert abs(c["rel_yaw_deg"]) > 45  # a car of the crossing stream
     assert np.hypot(c["x_m"], c["y_m"]) < 8.0 and c["ego_speed_mps"] > 5.0
+    assert c["reported_by"] and set(c["reported_by"]) <= {"sumo", "boxes"}
     calm = run_episode(EpisodeConfig("left_turn_far_stream", 0, "autopilot", time_limit_s=3.0), planners.make("autopilot"))
     assert calm.outcome != "crash" and calm.crash is None
