@@ -58,6 +58,11 @@ class RewardConfig:
     bumper centre lies within half its lane's width of the vehicle's axis (the lane read at the
     road point nearest the vehicle at t = 0), the two headed within LANE_GAP_DEG of each other,
     and the ego's length behind that point overlaps the vehicle's length along its axis."""
+    lane_gap_off_junctions: bool = False
+    """With lane_gap: not where the vehicle (at t = 0) or the ego's front-bumper centre is on a
+    junction's road point. SUMO tests shapes there, and at a zipper node the two lanes converge
+    onto one: the rule would have the ego wait for the car that waits for it (onramp_then_drop
+    seeds 163, 168, 171, 176 stood still)."""
     ped_substeps: int = 5
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     veh_substeps: int = 1
@@ -136,7 +141,7 @@ def lane_deviation_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.
 
 def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
     """How far [B] the ego centre lies outside the lane of its nearest road point (<= 0 on the
-    lane). road [R, 5] = `road_tensor` (fixed over the replan); 0 if R = 0.
+    lane). road [R, >= 5] = `road_tensor` (fixed over the replan); 0 if R = 0.
     The lateral offset is measured across the point's heading (points are 4 m apart)."""
     if road.shape[0] == 0:
         return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
@@ -151,20 +156,30 @@ def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
 
 
 def road_tensor(scene: Any) -> torch.Tensor:
-    """The scene's valid road points as the reward reads them: [R, 5] = x_m, y_m, yaw_rad,
-    lane_width_m, speed_limit_mps."""
+    """The scene's valid road points as the reward reads them: [R, 6] = x_m, y_m, yaw_rad,
+    lane_width_m, speed_limit_mps, in_junction."""
     road = scene.road[scene.road_mask]
-    return torch.as_tensor(road[:, [0, 1, 2, 3, ROAD_COLUMNS.index("speed_limit_mps")]].astype("float32"))
+    cols = [0, 1, 2, 3, ROAD_COLUMNS.index("speed_limit_mps"), ROAD_COLUMNS.index("in_junction")]
+    return torch.as_tensor(road[:, cols].astype("float32"))
+
+
+def _in_junction(xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
+    """[...] the road point nearest each position xy_m [..., 2] is a junction's (False for a
+    road without the in_junction column or without points)."""
+    if road.shape[0] == 0 or road.shape[1] < 6:
+        return torch.zeros(xy_m.shape[:-1], dtype=torch.bool, device=xy_m.device)
+    flat = xy_m.reshape(-1, 2)
+    return (road[torch.cdist(flat, road[:, :2]).argmin(-1), 5] > 0.5).reshape(xy_m.shape[:-1])
 
 
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
                 cfg: RewardConfig, road: torch.Tensor | None = None,
                 lane_half_m: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """Reward of a new state. -> (reward [B] without the collision term, collided [B] (a
-    collision, or off the road when `road` [R, 5] (`road_tensor`) is given), terms).
+    collision, or off the road when `road` [R, >= 5] (`road_tensor`) is given), terms).
     lane_half_m [A]: every vehicle's half lane width, for cfg.lane_gap (`lane_half_widths`)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
-    collided = vehicle_hits(m, vmask, cfg, lane_half_m)
+    collided = vehicle_hits(m, vmask, cfg, lane_half_m, road)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
@@ -186,17 +201,20 @@ LANE_GAP_DEG = 30.0
 """lane_gap: vehicles headed within this angle of the ego (a merge or a cut-in, not a crossing)."""
 
 
-def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float) -> torch.Tensor:
+def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float, off_junctions: bool = False) -> torch.Tensor:
     """[A] half the lane width at the road point nearest each vehicle of veh [A, >= 2] (scaled
-    positions); road [R, 5] `road_tensor`; 1.75 m (a 3.5 m lane) without road points."""
+    positions); road [R, >= 5] `road_tensor`; 1.75 m (a 3.5 m lane) without road points.
+    off_junctions: 0 for a vehicle whose nearest point is a junction's (no lane gap there)."""
     if road.shape[0] == 0:
         return torch.full(veh.shape[:1], 1.75, device=veh.device)
-    return road[torch.cdist(veh[:, :2] * scale, road[:, :2]).argmin(-1), 3] / 2
+    half = road[torch.cdist(veh[:, :2] * scale, road[:, :2]).argmin(-1), 3] / 2
+    return torch.where(_in_junction(veh[:, :2] * scale, road), 0.0, half) if off_junctions else half
 
 
-def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor) -> torch.Tensor:
+def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor | None = None) -> torch.Tensor:
     """[B, A - 1] SUMO's lane-gap collision of the ego with each other vehicle (RewardConfig.
-    lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]."""
+    lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]; with road
+    [R, 6] (lane_gap_off_junctions) none while the ego's front-bumper centre is on a junction."""
     e, o = m[:, :1], m[:, 1:]
     fx = e[..., 0] + 0.5 * e[..., 4] * torch.cos(e[..., 2]) - o[..., 0]  # the ego's front-bumper centre
     fy = e[..., 1] + 0.5 * e[..., 4] * torch.sin(e[..., 2]) - o[..., 1]
@@ -205,14 +223,19 @@ def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor) -> torch.Tensor:
     half = lane_half_m[..., 1:]
     aligned = torch.cos(e[..., 2] - o[..., 2]) > math.cos(math.radians(LANE_GAP_DEG))
     overlap = (along > -0.5 * o[..., 4]) & (along - e[..., 4] < 0.5 * o[..., 4])
-    return aligned & (across.abs() < half) & overlap
+    hit = aligned & (across.abs() < half) & overlap
+    if road is not None:
+        front = torch.stack([fx[:, 0] + o[:, 0, 0], fy[:, 0] + o[:, 0, 1]], -1)  # [B, 2]
+        hit = hit & ~_in_junction(front, road)[:, None]
+    return hit
 
 
 def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig,
-                 lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
+                 lane_half_m: torch.Tensor | None = None, road: torch.Tensor | None = None) -> torch.Tensor:
     """[B] the ego's box overlaps another valid vehicle's; m [B, A, >= 6] states in metres
     (x, y, yaw, speed, length, width), the ego first; cfg's margins (ours) grow the boxes;
-    with cfg.lane_gap and lane_half_m [A] also SUMO's lane-gap rule (`lane_gap_hits`)."""
+    with cfg.lane_gap and lane_half_m [A] also SUMO's lane-gap rule (`lane_gap_hits`; road
+    [R, 6] `road_tensor` for lane_gap_off_junctions)."""
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
     ego = boxes[:, :1]
     if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
@@ -228,12 +251,13 @@ def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig,
                               yaw, others[..., 3] + ahead, others[..., 4]], -1)
     hit = boxes_overlap(ego, others)
     if cfg.lane_gap and lane_half_m is not None:
-        hit = hit | lane_gap_hits(m, lane_half_m)
+        hit = hit | lane_gap_hits(m, lane_half_m, road if cfg.lane_gap_off_junctions else None)
     return (hit & vmask[:, 1:]).any(-1)
 
 
 def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, scale: float,
-                         cfg: RewardConfig, lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
+                         cfg: RewardConfig, lane_half_m: torch.Tensor | None = None,
+                         road: torch.Tensor | None = None) -> torch.Tensor:
     """[B] a vehicle hit at one of the cfg.veh_substeps - 1 poses strictly between the scaled
     states prev and veh [B, A, 7] (every vehicle moved linearly in position and by the shorter
     turn in heading; sizes kept); all False when veh_substeps is 1."""
@@ -248,7 +272,7 @@ def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Ten
         m = a + f * (b - a)
         m[..., 2] = a[..., 2] + f * turn
         m[..., 4:6] = b[..., 4:6]
-        hit = hit | vehicle_hits(m, vmask, cfg, lane_half_m)
+        hit = hit | vehicle_hits(m, vmask, cfg, lane_half_m, road)
     return hit
 
 
@@ -328,7 +352,7 @@ class Judge:
     state veh [B, A, 7] at step t (its time is (t + 1) * step_s): collided, and the reward."""
 
     route_xy_m: torch.Tensor  # [Q, 2]
-    road: torch.Tensor  # [R, 5] `road_tensor`
+    road: torch.Tensor  # [R, 6] `road_tensor`
     peds_m: torch.Tensor | None  # [P, 6] or None
     scale: float
     step_s: float
@@ -346,9 +370,9 @@ class Judge:
         """-> (the step's reward without the collision term [B], collided [B]: a vehicle hit at
         the new state or between (veh_substeps), or off the road)."""
         if self.rc.lane_gap and self.lane_half_m is None:  # the vehicles keep their lanes' widths of t = 0
-            self.lane_half_m = lane_half_widths(prev[0], self.road, self.scale)
+            self.lane_half_m = lane_half_widths(prev[0], self.road, self.scale, self.rc.lane_gap_off_junctions)
         r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road, self.lane_half_m)
-        return r, coll | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc, self.lane_half_m)
+        return r, coll | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc, self.lane_half_m, self.road)
 
     def _peds(self, prev: torch.Tensor, veh: torch.Tensor, t: int) -> torch.Tensor:
         return pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale, prev[:, 0], self.step_s,

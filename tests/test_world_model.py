@@ -147,3 +147,23 @@ def test_lane_gap_counts_a_cut_in_as_sumo_does_and_a_crossing_car_not():
         judge = Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(lane_gap=True, offroad_margin_m=99.0))
         assert bool(judge.collided(start, end, vmask, 0)) == hit
         assert not Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(offroad_margin_m=99.0)).collided(start, end, vmask, 0)
+
+
+def test_lane_gap_off_junctions_leaves_a_junction_to_the_boxes():
+    """At a zipper node the two lanes converge onto one and SUMO tests shapes, not lane gaps:
+    with lane_gap_off_junctions the cut-in above is no lane-gap hit where the ego's front (or,
+    at t = 0, the other car) is nearest a junction's road point, and still one elsewhere."""
+    from planner_service.world_model import lane_gap_hits, lane_half_widths
+
+    crash = torch.tensor([[[0.0, 0.0, 0.0, 7.3, 4.5, 1.8], [-2.98, 3.19, math.radians(-15.7), 0.5, 4.5, 1.8]]])
+    half = torch.tensor([1.75, 1.75])
+    lane = [[x, 0.0, 0.0, 3.5, 13.9, 0.0] for x in (-8.0, -4.0, 0.0)] + [[x, 3.5, 0.0, 3.5, 13.9, 0.0] for x in (-8.0, -4.0, 0.0)]
+    ahead_on_junction = torch.tensor(lane + [[4.0, 1.2, 0.2, 3.5, 13.9, 1.0]])  # nearest the ego's front (2.25, 0)
+    ahead_on_lane = ahead_on_junction.clone()
+    ahead_on_lane[-1, 5] = 0.0
+    assert lane_gap_hits(crash, half, ahead_on_lane).item() and lane_gap_hits(crash, half).item()
+    assert not lane_gap_hits(crash, half, ahead_on_junction).item()
+    s = 10.0
+    veh = torch.tensor([[0.0, 0.0, 0.0], [0.4, 0.12, 0.0]])  # the ego; a car at (4, 1.2) m, on the junction point
+    assert lane_half_widths(veh, ahead_on_junction, s, off_junctions=True).tolist() == [1.75, 0.0]
+    assert lane_half_widths(veh, ahead_on_junction, s).tolist() == [1.75, 1.75]
