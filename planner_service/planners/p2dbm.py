@@ -692,6 +692,16 @@ ROUTE_PED_MARGIN_M = 1.0
 # s6_base, s10_worst5_120 against s10_base_120); onramp_then_drop 28/30 against 25/30, the
 # other four 100/120 against 100/120 with four lane_drop_zipper episodes changed each way.
 ROUTE_WORST_WEIGHT = 0.5
+# p2dbm_route's proposals as the ego drives them (route_proposals.Tracker), their speed profiles
+# slowed for bends to sqrt(3 m/s^2 / curvature) (session 12), and SUMO's own collision rule in
+# its rollouts: the lane-gap test (world_model.RewardConfig.lane_gap: SUMO puts the ego on the
+# lane under its front bumper and counts a collision wherever the gap along that lane is
+# negative, boxes apart or not; 40 of 78 dev crashes were such) with vehicle hits also tested
+# at 4 poses between the 0.5 s steps. Chosen on dev seeds, paired with the registered planner:
+# the five weakest scenarios x 160-179 87/100 against 78/100 (lane_drop_zipper 20/20
+# against 14/20), all ten x 180-189 95/100 against 88/100 (results/exp/s12_lgstc_160,
+# s12_lgstc_180 against s11_base_160, s12_base_180).
+ROUTE_DRIVEN = {"track_proposals": True, "curve_lat_accel_mps2": 3.0, "lane_gap": True, "veh_substeps": 5}
 
 
 @register("p2dbm")
@@ -709,12 +719,13 @@ def _open_loop(**kw: Any) -> Planner:
 
 @register("p2dbm_route")
 def _p2dbm_route(**kw: Any) -> Planner:
-    """Ours, beyond the paper: route-following proposals rolled out against the learned,
-    reactive others (the learned ego modes are the wrong candidate set on this suite)."""
+    """Ours, beyond the paper: route-following proposals, driven as the ego drives them, rolled
+    out against the learned, reactive others (the learned ego modes are the wrong candidate
+    set on this suite) and judged by SUMO's own collision rule as well (ROUTE_DRIVEN)."""
     return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
                                                "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2,
                                                "ped_margin_m": ROUTE_PED_MARGIN_M,
-                                               "worst_weight": ROUTE_WORST_WEIGHT, **kw})
+                                               "worst_weight": ROUTE_WORST_WEIGHT, **ROUTE_DRIVEN, **kw})
 
 
 ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
