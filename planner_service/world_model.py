@@ -216,8 +216,9 @@ def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor
     lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]; with road
     [R, 6] (lane_gap_off_junctions) none while the ego's front-bumper centre is on a junction."""
     e, o = m[:, :1], m[:, 1:]
-    fx = e[..., 0] + 0.5 * e[..., 4] * torch.cos(e[..., 2]) - o[..., 0]  # the ego's front-bumper centre
-    fy = e[..., 1] + 0.5 * e[..., 4] * torch.sin(e[..., 2]) - o[..., 1]
+    front = torch.stack([e[:, 0, 0] + 0.5 * e[:, 0, 4] * torch.cos(e[:, 0, 2]),
+                         e[:, 0, 1] + 0.5 * e[:, 0, 4] * torch.sin(e[:, 0, 2])], -1)  # [B, 2] the ego's front-bumper centre
+    fx, fy = front[:, None, 0] - o[..., 0], front[:, None, 1] - o[..., 1]
     c, s = torch.cos(o[..., 2]), torch.sin(o[..., 2])
     along, across = c * fx + s * fy, -s * fx + c * fy  # ... in the other's frame
     half = lane_half_m[..., 1:]
@@ -225,7 +226,6 @@ def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor
     overlap = (along > -0.5 * o[..., 4]) & (along - e[..., 4] < 0.5 * o[..., 4])
     hit = aligned & (across.abs() < half) & overlap
     if road is not None:
-        front = torch.stack([fx[:, 0] + o[:, 0, 0], fy[:, 0] + o[:, 0, 1]], -1)  # [B, 2]
         hit = hit & ~_in_junction(front, road)[:, None]
     return hit
 

@@ -167,3 +167,4 @@ def test_lane_gap_off_junctions_leaves_a_junction_to_the_boxes():
     veh = torch.tensor([[0.0, 0.0, 0.0], [0.4, 0.12, 0.0]])  # the ego; a car at (4, 1.2) m, on the junction point
     assert lane_half_widths(veh, ahead_on_junction, s, off_junctions=True).tolist() == [1.75, 0.0]
     assert lane_half_widths(veh, ahead_on_junction, s).tolist() == [1.75, 1.75]
+    assert lane_gap_hits(crash[:, :1], half[:1], ahead_on_junction).shape == (1, 0)  # the ego alone
