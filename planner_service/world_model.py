@@ -163,13 +163,14 @@ def road_tensor(scene: Any) -> torch.Tensor:
     return torch.as_tensor(road[:, cols].astype("float32"))
 
 
-def _in_junction(xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
-    """[...] the road point nearest each position xy_m [..., 2] is a junction's (False for a
-    road without the in_junction column or without points)."""
+def _in_junction(xy_m: torch.Tensor, road: torch.Tensor, near: torch.Tensor | None = None) -> torch.Tensor:
+    """[N] the road point nearest each position xy_m [N, 2] (or the points `near` [N], where
+    already found) is a junction's (False for a road without the in_junction column or points)."""
     if road.shape[0] == 0 or road.shape[1] < 6:
         return torch.zeros(xy_m.shape[:-1], dtype=torch.bool, device=xy_m.device)
-    flat = xy_m.reshape(-1, 2)
-    return (road[torch.cdist(flat, road[:, :2]).argmin(-1), 5] > 0.5).reshape(xy_m.shape[:-1])
+    if near is None:
+        near = torch.cdist(xy_m, road[:, :2]).argmin(-1)
+    return road[near, 5] > 0.5
 
 
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
@@ -207,8 +208,10 @@ def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float, off_ju
     off_junctions: 0 for a vehicle whose nearest point is a junction's (no lane gap there)."""
     if road.shape[0] == 0:
         return torch.full(veh.shape[:1], 1.75, device=veh.device)
-    half = road[torch.cdist(veh[:, :2] * scale, road[:, :2]).argmin(-1), 3] / 2
-    return torch.where(_in_junction(veh[:, :2] * scale, road), 0.0, half) if off_junctions else half
+    xy = veh[:, :2] * scale
+    near = torch.cdist(xy, road[:, :2]).argmin(-1)
+    half = road[near, 3] / 2
+    return torch.where(_in_junction(xy, road, near), 0.0, half) if off_junctions else half
 
 
 def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor | None = None) -> torch.Tensor:
