@@ -79,6 +79,12 @@ class P2DBMConfig:
     of the horizon (0 short of that stretch, the full weight at the junction): keeping the lane
     at speed beside the car one needs to get behind scores best over 4 s and misses the exit
     after them."""
+    follow_accels_mps2: tuple[float, ...] = ()
+    """Ours (empty = off): these profiles along the route as well, each kept behind the first
+    vehicle the path runs into as if it kept its speed (ProposalConfig.follow_gap_m): merge
+    into a gap and stop behind the car ahead of it, which no constant acceleration does."""
+    follow_gap_m: float = 2.0  # ... how far behind that car's rear they stand
+    follow_keep_lane: bool = False  # ... and the lane-keeping profiles' follow variants where those run
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     curve_lat_accel_mps2: float = 0.0  # proposals slow for bends to sqrt(this / curvature) (ProposalConfig; ours; 0 = off)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
@@ -140,11 +146,22 @@ class P2DBMConfig:
         object.__setattr__(self, "keep_lane_accels_mps2", _floats(self.keep_lane_accels_mps2))
         object.__setattr__(self, "next_lane_accels_mps2", _floats(self.next_lane_accels_mps2))
         object.__setattr__(self, "lane_end_accels_mps2", _floats(self.lane_end_accels_mps2))
+        object.__setattr__(self, "follow_accels_mps2", _floats(self.follow_accels_mps2))
+        if not self.follow_gap_m >= 0:
+            raise ValueError(f"follow_gap_m must be >= 0, got {self.follow_gap_m}")
 
     @property
     def proposal_config(self) -> ProposalConfig:
         return ProposalConfig(self.accels_mps2, self.lateral_offsets_m, curve_lat_accel_mps2=self.curve_lat_accel_mps2,
                               track=Tracker() if self.track_proposals else None)
+
+
+def _others(scene: Scene) -> tuple[np.ndarray, tuple[float, float]]:
+    """The scene's other vehicles [M, 6] (x, y, yaw, speed, length, width; ego frame, metres)
+    and the ego's (length, width), for the follow proposals."""
+    m = scene.vehicles_mask.copy()
+    m[0] = False
+    return scene.vehicles[m, :6].astype(np.float64), (float(scene.vehicles[0, 4]), float(scene.vehicles[0, 5]))
 
 
 def _floats(v: Any) -> tuple[float, ...]:
@@ -309,6 +326,10 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         limit = float(scene.vehicles[0, 6])
         path = smooth_route(route, max(1.5, cfg.route_smoothing_s * v0)) if cfg.route_smoothing_s else route
         prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
+        if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
+            others, size = _others(scene)
+            follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m)
+            prop.append(route_proposals(path, v0, limit, L, step_s, follow, others, size))
         if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
             road = scene.road[scene.road_mask]
             lane, at_junction = trace_lane(road)
@@ -321,6 +342,9 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                     keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
                                    stop_decel_mps2=cfg.keep_lane_stop_mps2)
                 prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
+                if cfg.follow_keep_lane and cfg.follow_accels_mps2:
+                    prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
+                        keep, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m), others, size))
                 if cfg.keep_lane_deadline and at_junction:
                     offset = np.zeros(sum(len(q) for q in prop))
                     travelled = np.hypot(*np.diff(np.concatenate([np.zeros((len(prop[-1]), 1, 2)), prop[-1][:, :T, :2]], 1),

@@ -48,6 +48,14 @@ class ProposalConfig:
     the chords by at most 14 degrees and sets no cap below 15 m/s at 3 m/s^2; a roundabout's
     or a junction's bend does (ours)."""
     curve_brake_mps2: float = 3.0
+    follow_gap_m: float = math.nan
+    """nan = off. With the other vehicles given to route_proposals: every profile also stays
+    behind the first of them whose box the path runs into (path_leader), as if it kept its
+    speed along the path: at most its speed + sqrt(2 follow_decel_mps2 x the distance left to
+    the point follow_gap_m behind its rear), braking at up to the ego's limit where it must.
+    A constant acceleration cannot merge into a gap and stop behind the car that closes it;
+    these can (the IDM proposals of PDM-Closed in spirit; ours)."""
+    follow_decel_mps2: float = 3.0
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
     drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
@@ -60,6 +68,8 @@ class ProposalConfig:
             raise ValueError("at least one acceleration and one lateral offset")
         if self.curve_lat_accel_mps2 < 0 or self.curve_brake_mps2 <= 0:
             raise ValueError("curve_lat_accel_mps2 must be >= 0 and curve_brake_mps2 > 0")
+        if not (math.isnan(self.follow_gap_m) or self.follow_gap_m >= 0) or self.follow_decel_mps2 <= 0:
+            raise ValueError("follow_gap_m must be >= 0 (nan = off) and follow_decel_mps2 positive")
         if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0 or self.stop_decel_mps2 <= 0:
             raise ValueError("lateral_time_s, lateral_min_dist_m and stop_decel_mps2 must be positive")
 
@@ -217,9 +227,12 @@ def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: flo
 
 
 def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
-                    cfg: ProposalConfig = ProposalConfig()) -> np.ndarray:
+                    cfg: ProposalConfig = ProposalConfig(), others: np.ndarray | None = None,
+                    ego_size_m: tuple[float, float] = (4.5, 1.8)) -> np.ndarray:
     """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
-    (a proposal above the limit is never wanted: the speed reward penalises it)."""
+    (a proposal above the limit is never wanted: the speed reward penalises it). others
+    [M, 6+] (x, y, yaw, speed, length, width; ego frame) and ego_size_m (length, width) are
+    read with cfg.follow_gap_m only."""
     pts, s = _polyline(route_xy)
     s0, d0 = _project(pts, s, np.zeros(2))
     v_max = max(float(speed_limit_mps), float(speed_mps), 1.0)
@@ -232,13 +245,22 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     if cfg.curve_lat_accel_mps2 > 0:
         q_cap, cap = curve_speed_cap(pts, s, cfg.curve_lat_accel_mps2, cfg.curve_brake_mps2)
     c = 0
+    follow = not math.isnan(cfg.follow_gap_m) and others is not None and len(others) > 0
     for offset in cfg.lateral_offsets_m:
+        if follow:
+            def offset_at(q: np.ndarray, offset: float = offset) -> np.ndarray:
+                b = np.clip((q - s0) / lat_dist, 0.0, 1.0)
+                return offset + (d0 - offset) * (1.0 - b * b * (3.0 - 2.0 * b))
+            reach = v_max * float(t_fine[-1]) + 1.0
+            leader = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m)
         for a in cfg.accels_mps2:
             v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
             if cfg.stop_at_m < math.inf:
                 v = stop_before(v, speed_mps, cfg.stop_at_m, cfg.stop_decel_mps2)
             if cfg.curve_lat_accel_mps2 > 0:
                 v = _capped(v, speed_mps, s0, q_cap, cap)
+            if follow and leader is not None:
+                v = follow_leader(v, speed_mps, leader[0] - s0 - cfg.follow_gap_m, leader[1], cfg.follow_decel_mps2)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
@@ -257,6 +279,49 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
             pick = np.arange(sub - 1, steps * sub, sub)
             out[c] = np.stack([xy[pick, 0], xy[pick, 1], heading[pick], v[pick]], 1)
             c += 1
+    return out
+
+
+def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach_m: float, others: np.ndarray,
+                ego_size_m: tuple[float, float], spacing_m: float = 0.5) -> tuple[float, float] | None:
+    """The first vehicle the path runs into: the path (polyline pts, arc lengths s, the ego at
+    arc s0; offset_at(q) its sideways offset, left +, at arc lengths q) sampled every spacing_m
+    up to reach_m ahead, and every other vehicle (others [M, 6+], ego frame) whose box, grown by
+    the ego's half width, covers one of those samples ahead of the ego's front -> (the arc
+    length of that vehicle's rear as the ego would reach it: the first covered sample minus
+    the ego's half length, its speed along the path there, >= 0), or None."""
+    q = s0 + np.arange(spacing_m, reach_m + 1e-9, spacing_m)
+    xy, yaw = _along(pts, s, q)
+    xy = xy + np.stack([-np.sin(yaw), np.cos(yaw)], 1) * offset_at(q)[:, None]
+    ego_len, ego_wid = ego_size_m
+    best: tuple[float, float] | None = None
+    for o in np.asarray(others, np.float64):
+        c, sn = math.cos(o[2]), math.sin(o[2])
+        dx, dy = xy[:, 0] - o[0], xy[:, 1] - o[1]
+        lon, lat = c * dx + sn * dy, -sn * dx + c * dy
+        inside = (np.abs(lon) <= o[4] / 2) & (np.abs(lat) <= (o[5] + ego_wid) / 2) & (q - s0 > ego_len / 2)
+        if not inside.any():
+            continue
+        k = int(np.argmax(inside))
+        rear = float(q[k]) - ego_len / 2
+        if best is None or rear < best[0]:
+            best = (rear, max(0.0, float(o[3]) * math.cos(float(o[2]) - float(yaw[k]))))
+    return best
+
+
+def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, decel_mps2: float,
+                  hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
+    """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) kept behind a point that
+    starts stop0_m ahead and moves at lead_mps: at most lead_mps + sqrt(2 decel_mps2 x the
+    distance left to it) and no step past it, braking at up to hard_mps2."""
+    out = np.empty_like(v)
+    prev, pos = float(v0), 0.0
+    for k in range(len(v)):
+        left = stop0_m + lead_mps * (k + 1) * _FINE_DT_S - pos
+        cap = min(lead_mps + math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))
+        vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
+        pos += 0.5 * (vk + prev) * _FINE_DT_S
+        out[k], prev = vk, vk
     return out
 
 
