@@ -266,3 +266,15 @@ def test_lane_keeping_loses_value_as_it_uses_up_the_stretch_before_the_junction(
     assert np.allclose(cand.offset, [0.0, -4.0 * (1.0 - (36.0 - travelled) / 30.0), -4.0], atol=0.05)
     off = p2dbm.propose(fc, scene, P2DBMConfig(**base), FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
     assert off.offset is None  # off: no offsets
+
+
+def test_the_follow_proposal_stops_behind_the_standing_car_and_beats_braking_at_once():
+    """The car 30 m ahead stands: keeping 10 m/s hits it, braking at 7 m/s^2 stands 23 m short
+    of it; the follow profile keeps speed and brakes at 3 m/s^2 to stand 2 m behind it: free,
+    and faster for longer, so it is chosen."""
+    model = StubModel([(0.0, 0.0, 0.0, 0.0)])
+    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+                      accels_mps2=(-7.0, 0.0), follow_accels_mps2=(0.0,))
+    best, values = search(model, cfg)
+    assert len(values) == 3 and best == 2, values
+    assert values[1] < values[2] - 10  # keeping speed pays the collision

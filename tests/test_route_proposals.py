@@ -227,3 +227,31 @@ def test_curve_speed_cap_slows_for_a_bend_and_not_for_a_lane_change_jump():
     jump = np.stack([x2, np.where(x2 < 30, 0.0, 5.0)], 1)
     v = route_proposals(jump, 13.0, 13.9, 8, 0.5, ProposalConfig(accels_mps2=(0.0,), curve_lat_accel_mps2=3.0))[0, :, 3]
     assert np.allclose(v, 13.0)
+
+
+def test_follow_profiles_stop_behind_the_car_on_the_path_and_ignore_the_one_beside_it():
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
+    standing = np.array([20.0, 0.3, 0.0, 0.0, 4.5, 1.8])
+    beside = np.array([6.0, 3.5, 0.0, 0.0, 4.5, 1.8])  # the next lane: not on the path
+    cfg = ProposalConfig((0.0, 3.0), (0.0,), follow_gap_m=2.0)
+    for others in (standing[None], np.stack([standing, beside])):
+        p = route_proposals(route, 10.0, 13.9, 8, 0.5, cfg, others, (4.5, 1.8))
+        stop = 20.0 - 2.25 - 2.25 - 2.0  # the ego's front 2 m behind the standing car's rear
+        assert np.all(p[:, -1, 3] == 0.0) and np.all(np.abs(p[:, -1, 0] - stop) < 0.6)
+        assert np.all(np.diff(p[..., 3], axis=1) >= -kin.MAX_BRAKE_MPS2 * 0.5 - 1e-9)  # within the ego's braking
+    free = route_proposals(route, 10.0, 13.9, 8, 0.5, cfg, beside[None], (4.5, 1.8))
+    assert np.allclose(free, route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0, 3.0), (0.0,))))
+    off = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0, 3.0), (0.0,)), standing[None])
+    assert off[1, -1, 0] > 30.0  # without follow_gap_m the others are not read
+
+
+def test_a_follow_profile_merges_behind_a_moving_car_in_the_target_lane():
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.full(50, 3.5)], 1)  # the route: the lane to the left
+    lead = np.array([[8.0, 3.5, 0.0, 4.0, 4.5, 1.8]])
+    p = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((3.0,), (0.0,), follow_gap_m=2.0, track=Tracker()),
+                        lead, (4.5, 1.8))[0]
+    assert abs(p[-1, 1] - 3.5) < 0.3  # it has changed lanes
+    lead_rear = 8.0 + 4.0 * 0.5 * np.arange(1, 9) - 2.25
+    assert np.all(p[:, 0] + 2.25 <= lead_rear + 1e-6)  # never past the car it merges behind
+    free = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((3.0,), (0.0,), track=Tracker()))[0]
+    assert free[-1, 0] + 2.25 > lead_rear[-1]  # where the constant acceleration runs into it
