@@ -84,7 +84,7 @@ class P2DBMConfig:
     vehicle the path runs into as if it kept its speed (ProposalConfig.follow_gap_m): merge
     into a gap and stop behind the car ahead of it, which no constant acceleration does."""
     follow_gap_m: float = 2.0  # ... how far behind that car's rear they stand
-    follow_keep_lane: bool = False  # ... and the lane-keeping profiles' follow variants where those run
+    follow_lanes: bool = False  # ... also along the lane-keeping and next-lane paths, where those run
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     curve_lat_accel_mps2: float = 0.0  # proposals slow for bends to sqrt(this / curvature) (ProposalConfig; ours; 0 = off)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
@@ -341,19 +341,23 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                 if cfg.keep_lane_stop_mps2 > 0 and at_junction:
                     keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
                                    stop_decel_mps2=cfg.keep_lane_stop_mps2)
-                prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
-                if cfg.follow_keep_lane and cfg.follow_accels_mps2:
-                    prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
-                        keep, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m), others, size))
+                kept = route_proposals(lane, v0, limit, L, step_s, keep)
+                follow_lanes = cfg.follow_lanes and bool(cfg.follow_accels_mps2)
+                if follow_lanes:  # ... and stay behind the car ahead in it
+                    lane_follow = replace(keep, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m)
+                    kept = np.concatenate([kept, route_proposals(lane, v0, limit, L, step_s, lane_follow, others, size)])
+                prop.append(kept)
                 if cfg.keep_lane_deadline and at_junction:
                     offset = np.zeros(sum(len(q) for q in prop))
-                    travelled = np.hypot(*np.diff(np.concatenate([np.zeros((len(prop[-1]), 1, 2)), prop[-1][:, :T, :2]], 1),
+                    travelled = np.hypot(*np.diff(np.concatenate([np.zeros((len(kept), 1, 2)), kept[:, :T, :2]], 1),
                                                   axis=1).transpose(2, 0, 1)).sum(1)  # [keep] metres along the lane
                     used = np.clip(1.0 - (length - travelled) / KEEP_LANE_DEADLINE_M, 0.0, 1.0)
-                    offset[-len(prop[-1]):] = -cfg.keep_lane_deadline * used
+                    offset[-len(kept):] = -cfg.keep_lane_deadline * used
                 nxt = next_lane_toward(route, lane, lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
                 if len(nxt):  # the route crosses lanes: also one lane towards it
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
+                    if follow_lanes:  # merge into the next lane behind the car there
+                        prop.append(route_proposals(nxt, v0, limit, L, step_s, lane_follow, others, size))
         if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
             if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
                 merge = merge_lane(route, lane, lane_width(road, lane), ahead)
