@@ -38,7 +38,7 @@ from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path
 from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_width, leaves_lane,
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_leader, lane_width, leaves_lane,
                                                       merge_lane, next_lane_toward, own_lane_route,
                                                       route_proposals, smooth_route, trace_lane)
 from planner_service.wire import Scene, Target
@@ -85,6 +85,12 @@ class P2DBMConfig:
     into a gap and stop behind the car ahead of it, which no constant acceleration does."""
     follow_gap_m: float = 2.0  # ... how far behind that car's rear they stand
     follow_lanes: bool = False  # ... also along the lane-keeping and next-lane paths, where those run
+    follow_align: bool = False
+    """Ours (off): where the next-lane proposals run (next_lane_accels_mps2), also the lane-keeping
+    path with follow_align_accels_mps2, each kept behind the first car beside or ahead of the ego
+    in that next lane (ProposalConfig.follow_gap_m behind it, falling back where it is beside):
+    the slot a lane change into a slower, denser lane needs, lined up before the change."""
+    follow_align_accels_mps2: tuple[float, ...] = (0.0, 1.5)
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     curve_lat_accel_mps2: float = 0.0  # proposals slow for bends to sqrt(this / curvature) (ProposalConfig; ours; 0 = off)
     route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
@@ -147,6 +153,7 @@ class P2DBMConfig:
         object.__setattr__(self, "next_lane_accels_mps2", _floats(self.next_lane_accels_mps2))
         object.__setattr__(self, "lane_end_accels_mps2", _floats(self.lane_end_accels_mps2))
         object.__setattr__(self, "follow_accels_mps2", _floats(self.follow_accels_mps2))
+        object.__setattr__(self, "follow_align_accels_mps2", _floats(self.follow_align_accels_mps2))
         if not self.follow_gap_m >= 0:
             raise ValueError(f"follow_gap_m must be >= 0, got {self.follow_gap_m}")
 
@@ -326,8 +333,9 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         limit = float(scene.vehicles[0, 6])
         path = smooth_route(route, max(1.5, cfg.route_smoothing_s * v0)) if cfg.route_smoothing_s else route
         prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
-        if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
+        if cfg.follow_accels_mps2 or cfg.follow_align:
             others, size = _others(scene)
+        if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
             follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m)
             prop.append(route_proposals(path, v0, limit, L, step_s, follow, others, size))
         if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
@@ -358,6 +366,12 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                     prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
                     if follow_lanes:  # merge into the next lane behind the car there
                         prop.append(route_proposals(nxt, v0, limit, L, step_s, lane_follow, others, size))
+                    if cfg.follow_align:  # hold the lane, fall in behind the car beside or ahead in the next
+                        slot = lane_leader(nxt, others, size, max(v0, limit) * L * step_s + 1.0, -size[0] / 2)
+                        if slot is not None:
+                            prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
+                                keep, accels_mps2=cfg.follow_align_accels_mps2, follow_gap_m=cfg.follow_gap_m),
+                                leader=slot))
         if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
             if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
                 merge = merge_lane(route, lane, lane_width(road, lane), ahead)

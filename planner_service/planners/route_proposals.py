@@ -228,11 +228,12 @@ def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: flo
 
 def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
                     cfg: ProposalConfig = ProposalConfig(), others: np.ndarray | None = None,
-                    ego_size_m: tuple[float, float] = (4.5, 1.8)) -> np.ndarray:
+                    ego_size_m: tuple[float, float] = (4.5, 1.8), leader: tuple[float, float] | None = None) -> np.ndarray:
     """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
     (a proposal above the limit is never wanted: the speed reward penalises it). others
     [M, 6+] (x, y, yaw, speed, length, width; ego frame) and ego_size_m (length, width) are
-    read with cfg.follow_gap_m only."""
+    read with cfg.follow_gap_m only; leader (metres from the ego to the point its front must
+    stay behind before follow_gap_m, that point's speed), if given, replaces path_leader's."""
     pts, s = _polyline(route_xy)
     s0, d0 = _project(pts, s, np.zeros(2))
     v_max = max(float(speed_limit_mps), float(speed_mps), 1.0)
@@ -245,22 +246,24 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     if cfg.curve_lat_accel_mps2 > 0:
         q_cap, cap = curve_speed_cap(pts, s, cfg.curve_lat_accel_mps2, cfg.curve_brake_mps2)
     c = 0
-    follow = not math.isnan(cfg.follow_gap_m) and others is not None and len(others) > 0
+    follow = not math.isnan(cfg.follow_gap_m) and (leader is not None or (others is not None and len(others) > 0))
     for offset in cfg.lateral_offsets_m:
-        if follow:
+        if follow and leader is None:
             def offset_at(q: np.ndarray, offset: float = offset) -> np.ndarray:
                 b = np.clip((q - s0) / lat_dist, 0.0, 1.0)
                 return offset + (d0 - offset) * (1.0 - b * b * (3.0 - 2.0 * b))
             reach = v_max * float(t_fine[-1]) + 1.0
-            leader = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m)
+            found = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m)
+        elif follow:
+            found = leader
         for a in cfg.accels_mps2:
             v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
             if cfg.stop_at_m < math.inf:
                 v = stop_before(v, speed_mps, cfg.stop_at_m, cfg.stop_decel_mps2)
             if cfg.curve_lat_accel_mps2 > 0:
                 v = _capped(v, speed_mps, s0, q_cap, cap)
-            if follow and leader is not None:
-                v = follow_leader(v, speed_mps, leader[0] - s0 - cfg.follow_gap_m, leader[1], cfg.follow_decel_mps2)
+            if follow and found is not None:
+                v = follow_leader(v, speed_mps, found[0] - cfg.follow_gap_m, found[1], cfg.follow_decel_mps2)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
@@ -283,42 +286,61 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
 
 
 def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach_m: float, others: np.ndarray,
-                ego_size_m: tuple[float, float], spacing_m: float = 0.5) -> tuple[float, float] | None:
+                ego_size_m: tuple[float, float], spacing_m: float = 0.5,
+                from_m: float | None = None) -> tuple[float, float] | None:
     """The first vehicle the path runs into: the path (polyline pts, arc lengths s, the ego at
     arc s0; offset_at(q) its sideways offset, left +, at arc lengths q) sampled every spacing_m
     up to reach_m ahead, and every other vehicle (others [M, 6+], ego frame) whose box, grown by
-    the ego's half width, covers one of those samples ahead of the ego's front -> (the arc
-    length of that vehicle's rear as the ego would reach it: the first covered sample minus
-    the ego's half length, its speed along the path there, >= 0), or None."""
-    q = s0 + np.arange(spacing_m, reach_m + 1e-9, spacing_m)
+    the ego's half width, covers one of those samples more than from_m ahead of the ego's
+    centre (None: its half length, i.e. ahead of its front) -> (how far the ego's centre may
+    travel before its front meets that vehicle's rear: the first covered sample minus s0 and
+    the ego's half length, the vehicle's speed along the path there, >= 0), or None."""
+    ego_len, ego_wid = ego_size_m
+    start = ego_len / 2 if from_m is None else from_m
+    q = s0 + np.arange(start + spacing_m, reach_m + 1e-9, spacing_m)
     xy, yaw = _along(pts, s, q)
     xy = xy + np.stack([-np.sin(yaw), np.cos(yaw)], 1) * offset_at(q)[:, None]
-    ego_len, ego_wid = ego_size_m
     best: tuple[float, float] | None = None
     for o in np.asarray(others, np.float64):
         c, sn = math.cos(o[2]), math.sin(o[2])
         dx, dy = xy[:, 0] - o[0], xy[:, 1] - o[1]
         lon, lat = c * dx + sn * dy, -sn * dx + c * dy
-        inside = (np.abs(lon) <= o[4] / 2) & (np.abs(lat) <= (o[5] + ego_wid) / 2) & (q - s0 > ego_len / 2)
+        inside = (np.abs(lon) <= o[4] / 2) & (np.abs(lat) <= (o[5] + ego_wid) / 2)
         if not inside.any():
             continue
         k = int(np.argmax(inside))
-        rear = float(q[k]) - ego_len / 2
+        rear = float(q[k] - s0) - ego_len / 2
         if best is None or rear < best[0]:
             best = (rear, max(0.0, float(o[3]) * math.cos(float(o[2]) - float(yaw[k]))))
     return best
+
+
+def lane_leader(lane_xy: np.ndarray, others: np.ndarray, ego_size_m: tuple[float, float], reach_m: float,
+                from_m: float) -> tuple[float, float] | None:
+    """path_leader along the centreline lane_xy [n, 2] itself (no offset), from from_m ahead of
+    the ego's centre (negative: a car beside the ego counts): the slot behind it in that lane."""
+    if len(lane_xy) < 2 or others is None or len(others) == 0:
+        return None
+    pts, s = _polyline(lane_xy)
+    s0, _ = _project(pts, s, np.zeros(2))
+    return path_leader(pts, s, s0, lambda q: np.zeros_like(q), reach_m, others, ego_size_m, from_m=from_m)
 
 
 def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, decel_mps2: float,
                   hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
     """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) kept behind a point that
     starts stop0_m ahead and moves at lead_mps: at most lead_mps + sqrt(2 decel_mps2 x the
-    distance left to it) and no step past it, braking at up to hard_mps2."""
+    distance left to it) and no step past it; past it (a car beside the ego to fall back
+    behind), at most lead_mps - sqrt(2 decel_mps2 x the distance past), >= 0; braking at up
+    to hard_mps2."""
     out = np.empty_like(v)
     prev, pos = float(v0), 0.0
     for k in range(len(v)):
         left = stop0_m + lead_mps * (k + 1) * _FINE_DT_S - pos
-        cap = min(lead_mps + math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))
+        if left >= 0:
+            cap = min(lead_mps + math.sqrt(2.0 * decel_mps2 * left), max(0.0, 2.0 * left / _FINE_DT_S - prev))
+        else:
+            cap = max(0.0, lead_mps - math.sqrt(-2.0 * decel_mps2 * left))
         vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
         pos += 0.5 * (vk + prev) * _FINE_DT_S
         out[k], prev = vk, vk
