@@ -1,4 +1,6 @@
 """Route-anchored proposals and the lane tracer (numpy, no SUMO)."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -255,3 +257,18 @@ def test_a_follow_profile_merges_behind_a_moving_car_in_the_target_lane():
     assert np.all(p[:, 0] + 2.25 <= lead_rear + 1e-6)  # never past the car it merges behind
     free = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((3.0,), (0.0,), track=Tracker()))[0]
     assert free[-1, 0] + 2.25 > lead_rear[-1]  # where the constant acceleration runs into it
+
+
+def test_a_swept_follow_profile_merges_behind_the_car_ahead_in_the_lane_it_changes_to():
+    """The route is the lane 3.5 m to the right; a car 7.5 m ahead there at 8.5 m/s, one beside
+    and behind the ego. Its box at t = 0 is not on the path (which is still in the ego's lane
+    there): only swept over the horizon does it count, and the profile stays behind it."""
+    route = np.stack([np.arange(0.0, 100.0, 2.0), np.full(50, -3.5)], 1)
+    ahead = np.array([7.5, -3.5, 0.0, 8.5, 5.0, 1.8])
+    others = np.stack([ahead, np.array([-6.7, -3.5, 0.0, 8.4, 4.8, 1.8])])
+    rear = ahead[0] - 2.5 + 8.5 * 0.5 * np.arange(1, 9)
+    cfg = ProposalConfig((1.5,), (0.0,), follow_gap_m=2.0, track=Tracker())
+    flat = route_proposals(route, 8.9, 11.1, 8, 0.5, cfg, others)[0]
+    assert np.any(flat[:, 0] + 2.25 > rear)  # at t = 0 the path misses it, and the profile runs into it
+    swept = route_proposals(route, 8.9, 11.1, 8, 0.5, replace(cfg, follow_sweep_s=4.0), others)[0]
+    assert np.all(swept[:, 0] + 2.25 <= rear + 1e-6) and abs(swept[-1, 1] + 3.5) < 0.3

@@ -56,6 +56,7 @@ class ProposalConfig:
     A constant acceleration cannot merge into a gap and stop behind the car that closes it;
     these can (the IDM proposals of PDM-Closed in spirit; ours)."""
     follow_decel_mps2: float = 3.0
+    follow_sweep_s: float = 0.0  # path_leader's sweep_s: a car counts where its box will be within this time
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
     drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
@@ -253,7 +254,7 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
                 b = np.clip((q - s0) / lat_dist, 0.0, 1.0)
                 return offset + (d0 - offset) * (1.0 - b * b * (3.0 - 2.0 * b))
             reach = v_max * float(t_fine[-1]) + 1.0
-            found = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m)
+            found = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m, sweep_s=cfg.follow_sweep_s)
         elif follow:
             found = leader
         for a in cfg.accels_mps2:
@@ -287,14 +288,17 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
 
 def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach_m: float, others: np.ndarray,
                 ego_size_m: tuple[float, float], spacing_m: float = 0.5,
-                from_m: float | None = None) -> tuple[float, float] | None:
+                from_m: float | None = None, sweep_s: float = 0.0) -> tuple[float, float] | None:
     """The first vehicle the path runs into: the path (polyline pts, arc lengths s, the ego at
     arc s0; offset_at(q) its sideways offset, left +, at arc lengths q) sampled every spacing_m
     up to reach_m ahead, and every other vehicle (others [M, 6+], ego frame) whose box, grown by
-    the ego's half width, covers one of those samples more than from_m ahead of the ego's
-    centre (None: its half length, i.e. ahead of its front) -> (how far the ego's centre may
-    travel before its front meets that vehicle's rear: the first covered sample minus s0 and
-    the ego's half length, the vehicle's speed along the path there, >= 0), or None."""
+    the ego's half width and swept forwards by what it covers in sweep_s at its speed, covers
+    one of those samples more than from_m ahead of the ego's centre (None: its half length,
+    i.e. ahead of its front) -> (how far the ego's centre may travel before its front meets
+    that vehicle's rear: the sample nearest its rear minus s0 and the ego's half length, its
+    speed along the path there, >= 0), or None. With sweep_s, a car in the lane the path
+    merges into counts from where it is now (a vehicle whose rear is not ahead of the ego's
+    front does not)."""
     ego_len, ego_wid = ego_size_m
     start = ego_len / 2 if from_m is None else from_m
     q = s0 + np.arange(start + spacing_m, reach_m + 1e-9, spacing_m)
@@ -305,10 +309,16 @@ def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach
         c, sn = math.cos(o[2]), math.sin(o[2])
         dx, dy = xy[:, 0] - o[0], xy[:, 1] - o[1]
         lon, lat = c * dx + sn * dy, -sn * dx + c * dy
-        inside = (np.abs(lon) <= o[4] / 2) & (np.abs(lat) <= (o[5] + ego_wid) / 2)
+        swept = max(0.0, float(o[3])) * sweep_s
+        inside = (lon >= -o[4] / 2) & (lon <= o[4] / 2 + swept) & (np.abs(lat) <= (o[5] + ego_wid) / 2)
         if not inside.any():
             continue
-        k = int(np.argmax(inside))
+        if swept > 0:  # where its rear is now, along the path
+            k = int(np.argmin(np.hypot(xy[:, 0] - (o[0] - c * o[4] / 2), xy[:, 1] - (o[1] - sn * o[4] / 2))))
+            if k == 0 and from_m is None:
+                continue  # beside or behind the ego's front
+        else:
+            k = int(np.argmax(inside))
         rear = float(q[k] - s0) - ego_len / 2
         if best is None or rear < best[0]:
             best = (rear, max(0.0, float(o[3]) * math.cos(float(o[2]) - float(yaw[k]))))
