@@ -84,6 +84,7 @@ class P2DBMConfig:
     vehicle the path runs into as if it kept its speed (ProposalConfig.follow_gap_m): merge
     into a gap and stop behind the car ahead of it, which no constant acceleration does."""
     follow_gap_m: float = 2.0  # ... how far behind that car's rear they stand
+    follow_headway_s: float = 0.0  # ... plus this many seconds of that car's speed (ProposalConfig: a time headway)
     follow_sweep_s: float = 0.0  # ... a car counts if the path runs into where it will be within this time (ProposalConfig)
     follow_lanes: bool = False  # ... also along the lane-keeping and next-lane paths, where those run
     follow_align: bool = False
@@ -155,8 +156,8 @@ class P2DBMConfig:
         object.__setattr__(self, "lane_end_accels_mps2", _floats(self.lane_end_accels_mps2))
         object.__setattr__(self, "follow_accels_mps2", _floats(self.follow_accels_mps2))
         object.__setattr__(self, "follow_align_accels_mps2", _floats(self.follow_align_accels_mps2))
-        if not (self.follow_gap_m >= 0 and self.follow_sweep_s >= 0):
-            raise ValueError(f"follow_gap_m and follow_sweep_s must be >= 0, got {self.follow_gap_m}, {self.follow_sweep_s}")
+        if not (self.follow_gap_m >= 0 and self.follow_sweep_s >= 0 and self.follow_headway_s >= 0):
+            raise ValueError("follow_gap_m, follow_sweep_s and follow_headway_s must be >= 0")
 
     @property
     def proposal_config(self) -> ProposalConfig:
@@ -338,7 +339,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
             others, size = _others(scene)
         if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
             follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m,
-                             follow_sweep_s=cfg.follow_sweep_s)
+                             follow_sweep_s=cfg.follow_sweep_s, follow_headway_s=cfg.follow_headway_s)
             prop.append(route_proposals(path, v0, limit, L, step_s, follow, others, size))
         if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
             road = scene.road[scene.road_mask]
@@ -355,7 +356,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                 follow_lanes = cfg.follow_lanes and bool(cfg.follow_accels_mps2)
                 if follow_lanes:  # ... and stay behind the car ahead in it
                     lane_follow = replace(keep, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m,
-                                          follow_sweep_s=cfg.follow_sweep_s)
+                                          follow_sweep_s=cfg.follow_sweep_s, follow_headway_s=cfg.follow_headway_s)
                     kept = np.concatenate([kept, route_proposals(lane, v0, limit, L, step_s, lane_follow, others, size)])
                 prop.append(kept)
                 if cfg.keep_lane_deadline and at_junction:

@@ -56,6 +56,7 @@ class ProposalConfig:
     A constant acceleration cannot merge into a gap and stop behind the car that closes it;
     these can (the IDM proposals of PDM-Closed in spirit; ours)."""
     follow_decel_mps2: float = 3.0
+    follow_headway_s: float = 0.0  # ... and this many seconds of its speed farther back (a time headway)
     follow_sweep_s: float = 0.0  # path_leader's sweep_s: a car counts where its box will be within this time
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
@@ -69,8 +70,9 @@ class ProposalConfig:
             raise ValueError("at least one acceleration and one lateral offset")
         if self.curve_lat_accel_mps2 < 0 or self.curve_brake_mps2 <= 0:
             raise ValueError("curve_lat_accel_mps2 must be >= 0 and curve_brake_mps2 > 0")
-        if not (math.isnan(self.follow_gap_m) or self.follow_gap_m >= 0) or self.follow_decel_mps2 <= 0:
-            raise ValueError("follow_gap_m must be >= 0 (nan = off) and follow_decel_mps2 positive")
+        if not (math.isnan(self.follow_gap_m) or self.follow_gap_m >= 0) or self.follow_decel_mps2 <= 0 \
+                or not self.follow_headway_s >= 0:
+            raise ValueError("follow_gap_m must be >= 0 (nan = off), follow_decel_mps2 positive, follow_headway_s >= 0")
         if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0 or self.stop_decel_mps2 <= 0:
             raise ValueError("lateral_time_s, lateral_min_dist_m and stop_decel_mps2 must be positive")
 
@@ -264,7 +266,8 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
             if cfg.curve_lat_accel_mps2 > 0:
                 v = _capped(v, speed_mps, s0, q_cap, cap)
             if follow and found is not None:
-                v = follow_leader(v, speed_mps, found[0] - cfg.follow_gap_m, found[1], cfg.follow_decel_mps2)
+                v = follow_leader(v, speed_mps, found[0] - cfg.follow_gap_m, found[1], cfg.follow_decel_mps2,
+                                  headway_s=cfg.follow_headway_s)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
@@ -337,18 +340,18 @@ def lane_leader(lane_xy: np.ndarray, others: np.ndarray, ego_size_m: tuple[float
 
 
 def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, decel_mps2: float,
-                  hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
+                  hard_mps2: float = kin.MAX_BRAKE_MPS2, headway_s: float = 0.0) -> np.ndarray:
     """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) kept behind a point that
     starts stop0_m ahead and moves at lead_mps: at most lead_mps + sqrt(2 decel_mps2 x the
-    distance left to it) and no step past it; past it (a car beside the ego to fall back
+    distance left to it); past it (a car beside the ego to fall back
     behind), at most lead_mps - sqrt(2 decel_mps2 x the distance past), >= 0; braking at up
-    to hard_mps2."""
+    to hard_mps2. headway_s: the point stays this many seconds of the leader's speed farther back."""
     out = np.empty_like(v)
     prev, pos = float(v0), 0.0
     for k in range(len(v)):
-        left = stop0_m + lead_mps * (k + 1) * _FINE_DT_S - pos
+        left = stop0_m - headway_s * lead_mps + lead_mps * (k + 1) * _FINE_DT_S - pos
         if left >= 0:
-            cap = min(lead_mps + math.sqrt(2.0 * decel_mps2 * left), max(0.0, 2.0 * left / _FINE_DT_S - prev))
+            cap = lead_mps + math.sqrt(2.0 * decel_mps2 * left)
         else:
             cap = max(0.0, lead_mps - math.sqrt(-2.0 * decel_mps2 * left))
         vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
