@@ -278,3 +278,33 @@ def test_the_follow_proposal_stops_behind_the_standing_car_and_beats_braking_at_
     best, values = search(model, cfg)
     assert len(values) == 3 and best == 2, values
     assert values[1] < values[2] - 10  # keeping speed pays the collision
+
+
+def test_follow_lanes_and_align_add_their_candidates_where_the_route_changes_lanes():
+    """The route lies in the left lane (3.5 m); a car drives beside the ego there, 2 m ahead,
+    at 8 m/s, the stopped car stays 30 m ahead in the ego's lane. Where the route leaves the
+    ego's lane: the route profiles and their follow variants, the lane-keeping profiles and
+    theirs (follow_lanes), the next lane's (here the route's lane) and theirs, and the aligning
+    ones (follow_align) along the own lane behind the car beside, which fall back behind it."""
+    scene = road_scene()
+    scene.route[:, 1] = 3.5
+    scene.vehicles[2] = (2.0, 3.5, 0.0, 8.0, 4.5, 1.8, 13.9)
+    scene.vehicles_mask[2], scene.vehicle_ids[2] = True, 2
+    model = StubModel([(0.0, 0.0, 0.0, 0.0)])
+    fc = p2dbm.forecast(model, scene)
+    gen = torch.Generator().manual_seed(0)
+    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, accels_mps2=(-7.0, 0.0),
+                      keep_lane_accels_mps2=(0.0,), next_lane_accels_mps2=(0.0,), follow_accels_mps2=(3.0,),
+                      follow_lanes=True, follow_align=True, follow_align_accels_mps2=(0.0, 1.5), follow_headway_s=1.0)
+    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
+    # route 2 + follow 1, keep 1 + keep-follow 1, next 1 + next-follow 1, align 2
+    assert cand.plans.shape[0] == 9
+    align = cand.plans[-2:]
+    assert np.all(np.abs(align[:, :, 1]) < 0.3)  # they hold the ego's lane
+    beside_rear = 2.0 - 2.25 + 8.0 * 0.5 * np.arange(1, cand.plans.shape[1] + 1)
+    assert np.all(align[:, -1, 0] + 2.25 <= beside_rear[-1])  # and end behind the car beside
+    assert np.all(align[:, -1, 0] < cand.plans[3, -1, 0] - 5.0)  # falling back where lane keeping at 0 m/s^2 holds on
+    plain = p2dbm.propose(fc, scene, P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True,
+                                                 accels_mps2=(-7.0, 0.0), keep_lane_accels_mps2=(0.0,),
+                                                 next_lane_accels_mps2=(0.0,)), FC.scale_m, FC.step_s, gen)
+    assert plain.plans.shape[0] == 4  # route 2, keep 1, next 1: the follow switches are off by default

@@ -272,3 +272,16 @@ def test_a_swept_follow_profile_merges_behind_the_car_ahead_in_the_lane_it_chang
     assert np.any(flat[:, 0] + 2.25 > rear)  # at t = 0 the path misses it, and the profile runs into it
     swept = route_proposals(route, 8.9, 11.1, 8, 0.5, replace(cfg, follow_sweep_s=4.0), others)[0]
     assert np.all(swept[:, 0] + 2.25 <= rear + 1e-6) and abs(swept[-1, 1] + 3.5) < 0.3
+
+
+def test_a_follow_headway_keeps_seconds_of_the_leaders_speed_behind_it():
+    route = np.stack([np.arange(0.0, 200.0, 2.0), np.zeros(100)], 1)
+    lead = np.array([[12.0, 0.0, 0.0, 10.0, 4.5, 1.8]])
+    rear = 12.0 - 2.25 + 10.0 * 0.5 * np.arange(1, 9)
+    gaps = {}
+    for h in (0.0, 1.0):
+        p = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((3.0,), (0.0,), follow_gap_m=2.0, follow_headway_s=h),
+                            lead)[0]
+        gaps[h] = rear - (p[:, 0] + 2.25)
+    assert np.all(gaps[0.0] > 0.5) and gaps[0.0][-1] < 3.0  # closes up to about 2 m
+    assert np.all(gaps[1.0] > 8.0) and abs(gaps[1.0][-1] - 12.0) < 1.5  # 2 m + 1 s x 10 m/s, about
