@@ -160,6 +160,12 @@ class P2DBMConfig:
             raise ValueError("follow_gap_m, follow_sweep_s and follow_headway_s must be >= 0")
 
     @property
+    def follow_settings(self) -> dict[str, float]:
+        """The follow profiles' ProposalConfig fields (follow_accels_mps2, follow_lanes)."""
+        return {"follow_gap_m": self.follow_gap_m, "follow_sweep_s": self.follow_sweep_s,
+                "follow_headway_s": self.follow_headway_s}
+
+    @property
     def proposal_config(self) -> ProposalConfig:
         return ProposalConfig(self.accels_mps2, self.lateral_offsets_m, curve_lat_accel_mps2=self.curve_lat_accel_mps2,
                               track=Tracker() if self.track_proposals else None)
@@ -338,8 +344,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         if cfg.follow_accels_mps2 or cfg.follow_align:
             others, size = _others(scene)
         if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
-            follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m,
-                             follow_sweep_s=cfg.follow_sweep_s, follow_headway_s=cfg.follow_headway_s)
+            follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, **cfg.follow_settings)
             prop.append(route_proposals(path, v0, limit, L, step_s, follow, others, size))
         if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
             road = scene.road[scene.road_mask]
@@ -355,8 +360,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                 kept = route_proposals(lane, v0, limit, L, step_s, keep)
                 follow_lanes = cfg.follow_lanes and bool(cfg.follow_accels_mps2)
                 if follow_lanes:  # ... and stay behind the car ahead in it
-                    lane_follow = replace(keep, accels_mps2=cfg.follow_accels_mps2, follow_gap_m=cfg.follow_gap_m,
-                                          follow_sweep_s=cfg.follow_sweep_s, follow_headway_s=cfg.follow_headway_s)
+                    lane_follow = replace(keep, accels_mps2=cfg.follow_accels_mps2, **cfg.follow_settings)
                     kept = np.concatenate([kept, route_proposals(lane, v0, limit, L, step_s, lane_follow, others, size)])
                 prop.append(kept)
                 if cfg.keep_lane_deadline and at_junction:

@@ -213,17 +213,18 @@ def _capped(v: np.ndarray, v0: float, s0: float, q_cap: np.ndarray, cap: np.ndar
             hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
     """The speed profile v [F] (from v0 at arc length s0) kept within the cap at the point
     reached, braking at most at hard_mps2."""
-    return _within(v, v0, lambda pos, prev: float(np.interp(pos, q_cap, cap)), hard_mps2, s0)
+    return _within(v, v0, lambda pos, prev, step: float(np.interp(pos, q_cap, cap)), hard_mps2, s0)
 
 
 def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: float = 0.0) -> np.ndarray:
     """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0 at arc length start_m),
-    each step at most limit(arc length reached, previous speed) but never braking harder than
-    hard_mps2, and never below 0 (the loop of stop_before and _capped)."""
+    each step at most limit(arc length reached, previous speed, the step's number from 1) but never
+    braking harder than hard_mps2, and never below 0 (the loop of stop_before, _capped and
+    follow_leader)."""
     out = np.empty_like(v)
     prev, pos = float(v0), float(start_m)
     for k in range(len(v)):
-        vk = max(0.0, min(float(v[k]), max(limit(pos, prev), prev - hard_mps2 * _FINE_DT_S)))
+        vk = max(0.0, min(float(v[k]), max(limit(pos, prev, k + 1), prev - hard_mps2 * _FINE_DT_S)))
         pos += 0.5 * (vk + prev) * _FINE_DT_S
         out[k], prev = vk, vk
     return out
@@ -251,10 +252,10 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     c = 0
     follow = not math.isnan(cfg.follow_gap_m) and (leader is not None or (others is not None and len(others) > 0))
     for offset in cfg.lateral_offsets_m:
+        def offset_at(q: np.ndarray, offset: float = offset) -> np.ndarray:  # d0 -> offset over lat_dist (smoothstep)
+            blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
+            return offset + (d0 - offset) * (1.0 - blend * blend * (3.0 - 2.0 * blend))
         if follow and leader is None:
-            def offset_at(q: np.ndarray, offset: float = offset) -> np.ndarray:
-                b = np.clip((q - s0) / lat_dist, 0.0, 1.0)
-                return offset + (d0 - offset) * (1.0 - b * b * (3.0 - 2.0 * b))
             reach = v_max * float(t_fine[-1]) + 1.0
             found = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m, sweep_s=cfg.follow_sweep_s)
         elif follow:
@@ -270,8 +271,7 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
                                   headway_s=cfg.follow_headway_s)
             v_prev = np.concatenate([[speed_mps], v[:-1]])
             q = s0 + np.cumsum(0.5 * (v + v_prev) * _FINE_DT_S)
-            blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
-            d = offset + (d0 - offset) * (1.0 - blend * blend * (3.0 - 2.0 * blend))  # smoothstep
+            d = offset_at(q)
             xy, yaw = _along(pts, s, q)
             normal = np.stack([-np.sin(yaw), np.cos(yaw)], 1)
             xy = xy + normal * d[:, None]
@@ -346,18 +346,13 @@ def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, dec
     distance left to it); past it (a car beside the ego to fall back
     behind), at most lead_mps - sqrt(2 decel_mps2 x the distance past), >= 0; braking at up
     to hard_mps2. headway_s: the point stays this many seconds of the leader's speed farther back."""
-    out = np.empty_like(v)
-    prev, pos = float(v0), 0.0
-    for k in range(len(v)):
-        left = stop0_m - headway_s * lead_mps + lead_mps * (k + 1) * _FINE_DT_S - pos
+    def cap(pos: float, prev: float, step: int) -> float:
+        left = stop0_m - headway_s * lead_mps + lead_mps * step * _FINE_DT_S - pos
         if left >= 0:
-            cap = lead_mps + math.sqrt(2.0 * decel_mps2 * left)
-        else:
-            cap = max(0.0, lead_mps - math.sqrt(-2.0 * decel_mps2 * left))
-        vk = max(0.0, min(float(v[k]), max(cap, prev - hard_mps2 * _FINE_DT_S)))
-        pos += 0.5 * (vk + prev) * _FINE_DT_S
-        out[k], prev = vk, vk
-    return out
+            return lead_mps + math.sqrt(2.0 * decel_mps2 * left)
+        return max(0.0, lead_mps - math.sqrt(-2.0 * decel_mps2 * left))
+
+    return _within(v, v0, cap, hard_mps2)
 
 
 def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
@@ -366,7 +361,7 @@ def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
     stands before it has travelled stop_m: at most sqrt(2 decel (stop_m - travelled)) (and
     no step past the point), reached at up to hard_mps2 (the ego's braking limit) where the
     cap falls faster than that (then it may stand beyond stop_m)."""
-    def cap(travelled: float, prev: float) -> float:
+    def cap(travelled: float, prev: float, step: int) -> float:
         left = stop_m - travelled
         return min(math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))  # no overshoot
 
