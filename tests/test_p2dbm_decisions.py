@@ -6,6 +6,8 @@ at 10 m/s in the right lane, a stopped car 30 m ahead of it in the same lane. A 
 stands in for the network: every vehicle's mode k moves by a fixed step per 0.5 s in its own
 frame, so the outcome of every candidate is known in advance.
 """
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -304,6 +306,8 @@ def test_follow_lanes_and_align_add_their_candidates_where_the_route_changes_lan
     beside_rear = 2.0 - 2.25 + 8.0 * 0.5 * np.arange(1, cand.plans.shape[1] + 1)
     assert np.all(align[:, -1, 0] + 2.25 <= beside_rear[-1])  # and end behind the car beside
     assert np.all(align[:, -1, 0] < cand.plans[3, -1, 0] - 5.0)  # falling back where lane keeping at 0 m/s^2 holds on
+    no_headway = p2dbm.propose(fc, scene, replace(cfg, follow_headway_s=0.0), FC.scale_m, FC.step_s, gen).plans[-2:]
+    assert np.all(align[:, -1, 0] < no_headway[:, -1, 0] - 2.0)  # the headway keeps them farther back
     plain = p2dbm.propose(fc, scene, P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True,
                                                  accels_mps2=(-7.0, 0.0), keep_lane_accels_mps2=(0.0,),
                                                  next_lane_accels_mps2=(0.0,)), FC.scale_m, FC.step_s, gen)

@@ -90,7 +90,8 @@ class P2DBMConfig:
     follow_align: bool = False
     """Ours (off): where the next-lane proposals run (next_lane_accels_mps2), also the lane-keeping
     path with follow_align_accels_mps2, each kept behind the first car beside or ahead of the ego
-    in that next lane (ProposalConfig.follow_gap_m behind it, falling back where it is beside):
+    in that next lane (ProposalConfig.follow_gap_m plus follow_headway_s of its speed behind it,
+    falling back where it is beside):
     the slot a lane change into a slower, denser lane needs, lined up before the change."""
     follow_align_accels_mps2: tuple[float, ...] = (0.0, 1.5)
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
@@ -378,7 +379,8 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                         slot = lane_leader(nxt, others, size, max(v0, limit) * L * step_s + 1.0, -size[0] / 2)
                         if slot is not None:
                             prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
-                                keep, accels_mps2=cfg.follow_align_accels_mps2, follow_gap_m=cfg.follow_gap_m),
+                                keep, accels_mps2=cfg.follow_align_accels_mps2, follow_gap_m=cfg.follow_gap_m,
+                                follow_headway_s=cfg.follow_headway_s),
                                 leader=slot))
         if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
             if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
