@@ -754,6 +754,19 @@ ROUTE_WORST_WEIGHT = 0.5
 # against 14/20), all ten x 180-189 95/100 against 88/100 (results/exp/s12_lgstc_160,
 # s12_lgstc_180 against s11_base_160, s12_base_180).
 ROUTE_DRIVEN = {"track_proposals": True, "curve_lat_accel_mps2": 3.0, "lane_gap": True, "veh_substeps": 5}
+# p2dbm_route's follow profiles (session 13, registered in session 14): +1.5 and +3 m/s^2 along
+# the route, each kept behind the first vehicle the path runs into, 2 m plus 1 s of its speed
+# behind its rear (P2DBMConfig.follow_accels_mps2, follow_headway_s): merge into a gap and stop
+# behind the car ahead of it, which no constant acceleration does (the zipper's stand-offs:
+# from a standstill only +1.5 / +3 moved the ego, and both ran into the crawling car ahead in
+# every sample). Without the headway (0.2 s at 10 m/s) cross_to_exit rear-ended the car it
+# had merged behind where that car slowed into the exit's bend. Chosen on dev seeds, paired
+# with the registered planner in the same session: the five weakest scenarios x 190-239
+# 230/250 against 221/250, the other five x 190-199 49/50 both (results/exp/s13_folh_190,
+# s13_folh_210, s13_folh_230, s13_o5_folh_190 against s13_base_*, s13_o5_base_190), all ten
+# x 240-249 93/100 against 91/100 (results/exp/s14_folh_240 against s14_base_240; 2 fixed, none
+# broken). Over the five blocks 372/400 against 361/400. Costs about 1.35 x the replan.
+ROUTE_FOLLOW = {"follow_accels_mps2": (1.5, 3.0), "follow_headway_s": 1.0}
 
 
 @register("p2dbm")
@@ -773,11 +786,12 @@ def _open_loop(**kw: Any) -> Planner:
 def _p2dbm_route(**kw: Any) -> Planner:
     """Ours, beyond the paper: route-following proposals, driven as the ego drives them, rolled
     out against the learned, reactive others (the learned ego modes are the wrong candidate
-    set on this suite) and judged by SUMO's own collision rule as well (ROUTE_DRIVEN)."""
+    set on this suite) and judged by SUMO's own collision rule as well (ROUTE_DRIVEN), with
+    profiles that merge into a gap and stop behind the car ahead (ROUTE_FOLLOW)."""
     return P2DBMPlanner(name="p2dbm_route", **{**BENCHMARK, "proposals": True, "learned_modes": False,
                                                "keep_lane_accels_mps2": ROUTE_KEEP_LANE_MPS2,
-                                               "ped_margin_m": ROUTE_PED_MARGIN_M,
-                                               "worst_weight": ROUTE_WORST_WEIGHT, **ROUTE_DRIVEN, **kw})
+                                               "ped_margin_m": ROUTE_PED_MARGIN_M, "worst_weight": ROUTE_WORST_WEIGHT,
+                                               **ROUTE_DRIVEN, **ROUTE_FOLLOW, **kw})
 
 
 ROUTEFRAME_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal_routeframe_relax.pt"
