@@ -54,6 +54,7 @@ class Job:
     checkpoint: str | None = None
     planner_kw: tuple[tuple[str, object], ...] = ()
     zenoh: ZenohLink | None = None  # None: the planner runs inside the worker process
+    feedforward: bool = True  # the PID stage's plan feed-forward (EgoParams.accel_feedforward; off: an ablation)
 
     @property
     def path(self) -> Path:
@@ -63,10 +64,12 @@ class Job:
 def episode(job: Job) -> dict:
     """Run one job's episode and return its result (not written). In a fresh process (one
     libsumo simulation at a time): a spawned pool worker or a Ray worker."""
+    from bridge.ego import EgoParams  # noqa: PLC0415
     from bridge.episode import SUMO_PLANNER, EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
     from bridge.stats import EpisodeStats  # noqa: PLC0415
 
-    cfg = EpisodeConfig(scenario=job.scenario, seed=job.seed, planner=job.planner, time_limit_s=job.time_limit_s)
+    cfg = EpisodeConfig(scenario=job.scenario, seed=job.seed, planner=job.planner, time_limit_s=job.time_limit_s,
+                        ego=EgoParams(accel_feedforward=job.feedforward))
     stats = EpisodeStats()
     try:
         if job.planner == SUMO_PLANNER:

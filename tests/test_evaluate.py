@@ -22,3 +22,13 @@ def test_dead_worker_marks_only_its_episode(tmp_path, monkeypatch):
     res = ev.run_grid(jobs, 2, progress=False)
     assert sorted((r["seed"], r["outcome"]) for r in res) == [(0, "success"), (1, "error"), (2, "success"), (3, "success")]
     assert "worker process died" in next(r for r in res if r["seed"] == 1)["detail"]
+
+
+def test_no_feedforward_reaches_the_pid_stage(tmp_path):
+    """`p2dbm eval --no-feedforward` (the ablation): the PID stage ignores the plan's speed
+    profile, episode.json says so, and a planner that sends plans drives differently. Real SUMO."""
+    runs = {ff: ev.episode(ev.Job("pdm", "onramp_short", 100, tmp_path, time_limit_s=6.0, feedforward=ff))
+            for ff in (True, False)}
+    for ff, r in runs.items():
+        assert r["config"]["ego"]["accel_feedforward"] is ff
+    assert runs[True]["distance_m"] != runs[False]["distance_m"]

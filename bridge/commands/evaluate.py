@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="output folder")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="override every scenario's time limit")
     p.add_argument("--checkpoint", default=None, help="checkpoint for learned planners")
+    p.add_argument("--no-feedforward", action="store_true",
+                   help="the PID stage ignores the plan's speed profile (an ablation; recorded in episode.json)")
     p.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
                    help="planner option, repeatable (e.g. replan_every=5 samples=4 threads=1)")
     p.add_argument("--timeout-s", type=float, default=None, metavar="S",
@@ -57,8 +59,8 @@ def _jobs(args: argparse.Namespace, names: list[str], zenoh) -> list:
         raise UserError(f"checkpoint {args.checkpoint} not found")
     if args.time_limit is not None and not 0 < args.time_limit <= 3600:
         raise UserError("--time-limit must be in (0, 3600] seconds")
-    return [Job(p, s, seed, args.out, args.time_limit, args.checkpoint, kw, zenoh) for p in names for s in scen
-            for seed in seeds]
+    return [Job(p, s, seed, args.out, args.time_limit, args.checkpoint, kw, zenoh, feedforward=not args.no_feedforward)
+            for p in names for s in scen for seed in seeds]
 
 
 def main(args: argparse.Namespace) -> int:

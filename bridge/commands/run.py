@@ -37,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="planner option, repeatable (e.g. replan_every=5): used in-process, passed to a spawned "
                         "planner, refused by an already-running one started without it; recorded in episode.json")
     p.add_argument("--quiet", action="store_true", help="no live progress line on a terminal")
+    p.add_argument("--no-feedforward", action="store_true",
+                   help="the PID stage ignores the plan's speed profile (an ablation; recorded in episode.json)")
     byo = p.add_argument_group("bring your own network")
     byo.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
     byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
@@ -86,6 +88,7 @@ def _check_writable(path: Path, what: str, is_dir: bool = False) -> None:
 def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
     """(scenario, EpisodeConfig, planner options, ClientConfig or None); UserError on any mistake."""
     from bridge import client  # noqa: PLC0415
+    from bridge.ego import EgoParams  # noqa: PLC0415
     from bridge.episode import SUMO_PLANNER, EpisodeConfig  # noqa: PLC0415
     from planner_service import planners, transport  # noqa: PLC0415
 
@@ -94,7 +97,8 @@ def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
         # --realtime (its flags are the client's): the episode ticks on the wall clock, in-process
         # or over Zenoh (bridge/realtime.py); a tick waits for its own answer at most --deadline-ms
         cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit,
-                            realtime=args.realtime, realtime_wait_s=args.deadline_ms / 1e3)
+                            realtime=args.realtime, realtime_wait_s=args.deadline_ms / 1e3,
+                            ego=EgoParams(accel_feedforward=not args.no_feedforward))
         kw = planners.parse_kwargs(args.planner_kw)
     except ValueError as e:
         raise UserError(str(e)) from None
