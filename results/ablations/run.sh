@@ -16,6 +16,7 @@ row route p2dbm_route                                            # the registere
 row route_open p2dbm_route --planner-kw others=open_loop         # others replay their t = 0 forecast
 row route_cv p2dbm_route --planner-kw others=constant_velocity   # others at constant velocity
 row route_both p2dbm_route --planner-kw learned_modes=true       # + the K = 8 learned ego modes
+row route_modes p2dbm_route --planner-kw learned_modes=true --planner-kw proposals=false  # the learned modes alone
 row route_noff p2dbm_route --no-feedforward                      # the PID stage without the plan's feed-forward
 row route_replan10 p2dbm_route --planner-kw replan_every=10      # a replan every 1 s
 row route_n2 p2dbm_route --planner-kw samples=2                  # N = 2 samples per candidate
