@@ -162,7 +162,7 @@ class P2DBMConfig:
 
     @property
     def follow_settings(self) -> dict[str, float]:
-        """The follow profiles' ProposalConfig fields (follow_accels_mps2, follow_lanes)."""
+        """The follow profiles' ProposalConfig fields (follow_accels_mps2, follow_lanes, follow_align)."""
         return {"follow_gap_m": self.follow_gap_m, "follow_sweep_s": self.follow_sweep_s,
                 "follow_headway_s": self.follow_headway_s}
 
@@ -379,8 +379,7 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
                         slot = lane_leader(nxt, others, size, max(v0, limit) * L * step_s + 1.0, -size[0] / 2)
                         if slot is not None:
                             prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
-                                keep, accels_mps2=cfg.follow_align_accels_mps2, follow_gap_m=cfg.follow_gap_m,
-                                follow_headway_s=cfg.follow_headway_s),
+                                keep, accels_mps2=cfg.follow_align_accels_mps2, **cfg.follow_settings),
                                 leader=slot))
         if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
             if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
