@@ -22,7 +22,7 @@ Prints, all measured in this process:
     the static tokens re-projected every pass) and its ratio to the optimised replan
   configurations (VARIANTS, skipped with --no-variants): the exact one, `rollout_chunk` (exact:
     the passes in chunks of 16 rollouts on --threads Python threads, one torch thread per op)
-    and `reactive_radius_m`, `reach_margin_m` (approximations), every scene once per configuration,
+    and `reactive_radius_m`, `reach_margin_m`, `freeze_far` (approximations), every scene once per configuration,
     interleaved so that they share the load: p50, the ratio to the exact one, the share of
     scenes on which the chosen ego mode is the exact one's, and the largest value difference
   --profile: the ops where one replan's time goes (torch.profiler, self CPU time)
@@ -162,6 +162,7 @@ VARIANTS = {
     "chunked": ({"rollout_chunk": 16}, True),
     "chunked + reactive_radius_m=60": ({"rollout_chunk": 16, "reactive_radius_m": 60.0}, False),
     "chunked + reach_margin_m=10": ({"rollout_chunk": 16, "reach_margin_m": 10.0}, False),
+    "chunked + reach_margin_m=10 + freeze_far": ({"rollout_chunk": 16, "reach_margin_m": 10.0, "freeze_far": True}, False),
 }
 
 

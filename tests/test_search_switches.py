@@ -1,8 +1,8 @@
 """The p2dbm search's speed and approximation switches (P2DBMConfig) against the exact search on
 recorded dense SUMO scenes (benchmarks/data/dense_scenes.msgpack): `rollout_chunk` (exact)
 gives the same decision and values, and so does decoding only the vehicles whose steps are read
-(exact); `reactive_radius_m` and `reach_margin_m` (approximations) choose the exact search's ego
-mode on at least 95 % of the scenes."""
+(exact); `reactive_radius_m`, `reach_margin_m` and `freeze_far` (approximations) choose the
+exact search's ego mode on at least 95 % of the scenes."""
 from __future__ import annotations
 
 import sys
@@ -115,10 +115,66 @@ def test_reach_margin_chooses_the_exact_candidate_on_95_percent_of_recorded_scen
     assert sum(n for n, _ in reacting) < 0.7 * sum(a for _, a in reacting)  # the switch does skip vehicles
 
 
+def test_frozen_keys_of_the_scene_itself_give_the_full_pass(scenes):
+    """rollout_step(frozen=, queries=) on the planned scene itself, where the frozen t = 0 keys
+    and values are the true ones: the queried vehicles' rows are the full pass's (up to float
+    rounding: the slot lists are padded to fewer slots), with and without a decode subset."""
+    from planner_service.model.features import featurize, to_tensors
+
+    model = planners.make("p2dbm").model
+    with torch.inference_mode():
+        f = to_tensors(featurize([scenes[8]], model.fc))
+        ctx = model.encode_context(f)
+        B, A = 4, f["veh"].shape[1]
+        veh, vmask = f["veh"].expand(B, -1, -1).clone(), f["veh_mask"].expand(B, -1)
+        z = torch.randint(0, model.cfg.modes, (B, A), generator=torch.Generator().manual_seed(0))
+        full = model.rollout_step(veh, vmask, ctx, z)
+        frozen = model.frozen_states(f, ctx)
+        q = torch.tensor([0, 2, 5, A - 1])
+        sub = model.rollout_step(veh, vmask, ctx, z, frozen=frozen, queries=q)
+        torch.testing.assert_close(sub, full[:, q], atol=1e-5, rtol=0)
+        d = torch.tensor([2, A - 1])
+        torch.testing.assert_close(model.rollout_step(veh, vmask, ctx, z, d, frozen, q), full[:, d], atol=1e-5, rtol=0)
+        moved = veh.clone()
+        moved[:, 1:, :2] += 0.02  # the others moved: the frozen keys are no longer theirs
+        assert not torch.allclose(model.rollout_step(moved, vmask, ctx, z, frozen=frozen, queries=q),
+                                  model.rollout_step(moved, vmask, ctx, z)[:, q], atol=1e-5)
+
+
+def test_freeze_far_chooses_the_exact_candidate_on_95_percent_of_recorded_scenes(scenes):
+    """freeze_far with reach_margin_m = 10: the vehicles that replay their forecast are not
+    encoded again either (their t = 0 keys and values). On all 16 recorded scenes, for
+    `p2dbm_route` and `p2dbm` (N 4, T 8): the chosen candidate is the exact search's on
+    >= 95 % of the 32 searches, and fewer vehicles are encoded."""
+    from planner_service.model import network
+
+    encoded = []
+    real = network.P2DBM._encode
+
+    def counted(self, veh, slots, ctx, frozen=None, queries=None, kv_out=None):
+        if veh.shape[0] > 1:  # the rollouts' passes (the t = 0 pass has a batch of 1)
+            encoded.append((veh.shape[1] if queries is None else len(queries), veh.shape[1]))
+        return real(self, veh, slots, ctx, frozen, queries, kv_out)
+
+    pairs = []
+    for name in ("p2dbm_route", "p2dbm"):
+        exact = _decisions(planners.make(name, samples=4), scenes)
+        network.P2DBM._encode = counted
+        try:
+            approx = _decisions(planners.make(name, samples=4, reach_margin_m=10.0, freeze_far=True), scenes)
+        finally:
+            network.P2DBM._encode = real
+        pairs += list(zip(exact, approx))
+    agree = np.mean([a[0] == b[0] for a, b in pairs])
+    assert agree >= 0.95, f"same candidate on {100 * agree:.0f} % of {len(pairs)} searches"
+    assert sum(n for n, _ in encoded) < 0.7 * sum(a for _, a in encoded)  # the switch does skip vehicles
+
+
 def test_switches_are_checked():
     from planner_service.planners.p2dbm import P2DBMConfig
 
-    for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}, {"reach_margin_m": -1.0}):
+    for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}, {"reach_margin_m": -1.0},
+                {"freeze_far": True}):
         with pytest.raises(ValueError):
             P2DBMConfig(**bad)
 

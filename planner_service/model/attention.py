@@ -110,8 +110,8 @@ class RelPoseCrossAttention(nn.Module):
     def forward(self, x: torch.Tensor, veh_kv: torch.Tensor, ctx_kv: torch.Tensor, slots: Slots,
                 bias: torch.Tensor) -> torch.Tensor:
         """x [B, A, K, D] queries; veh_kv [B, A', 2D] and ctx_kv [Bc, Tc, 2D] `project`ed
-        tokens (Bc = 1: one context for all B; A' >= A for K > 1: the queries may be a subset
-        of the vehicles, `P2DBM.rollout_step`'s `decode`); slots of the B*A agents; bias
+        tokens (Bc = 1: one context for all B; A' >= A: the queries may be a subset of the
+        vehicles, `P2DBM.rollout_step`'s `decode` and `frozen`); slots of the B*A agents; bias
         [BA, 1, M] (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
         B, A, K, D = x.shape
         BA, H, dh, M = B * A, self.heads, self.dh, slots.slots
@@ -143,18 +143,18 @@ class RelPoseCrossAttention(nn.Module):
         A + Tc tokens of its row (small for one query per agent), then the slots' columns are
         picked out; the weights go back to token columns for one dense matmul with the values.
         -> [BA, H * (Dh + h)] (the input of the merged output projection)."""
-        B, A, M = slots.cols.shape
+        B, A, M = slots.cols.shape  # A queries (a subset of the A' >= A vehicles of veh_kv: `_slots`'s queries)
         H, dh = self.heads, self.dh
         Bc, Tc = ctx_kv.shape[:2]
-        kv = torch.cat([veh_kv.view(B, A, H, 2 * dh), ctx_kv.view(Bc, Tc, H, 2 * dh).expand(B, -1, -1, -1)], 1)
-        kv = kv.transpose(1, 2)  # [B, H, A + Tc, 2 Dh]
+        kv = torch.cat([veh_kv.view(B, veh_kv.shape[1], H, 2 * dh), ctx_kv.view(Bc, Tc, H, 2 * dh).expand(B, -1, -1, -1)], 1)
+        kv = kv.transpose(1, 2)  # [B, H, A' + Tc, 2 Dh]
         qb = q.view(B, A, H, dh).transpose(1, 2)  # [B, H, A, Dh]
-        dense = torch.matmul(qb, kv[..., :dh].transpose(-1, -2))  # [B, H, A, A + Tc]
+        dense = torch.matmul(qb, kv[..., :dh].transpose(-1, -2))  # [B, H, A, A' + Tc]
         cols = slots.cols[:, None].expand(B, H, A, M)
         s = dense.gather(3, cols).transpose(1, 2).reshape(B * A, H, M)  # [BA, H, M]
         s = s.baddbmm_(qf.view(B * A, H, -1), slots.hp.transpose(-1, -2)).add_(bias)
         a = self.drop(s.softmax(-1))  # [BA, H, M]
-        w = torch.zeros_like(dense).scatter_(3, cols, a.view(B, A, H, M).transpose(1, 2))  # [B, H, A, A + Tc]
+        w = torch.zeros_like(dense).scatter_(3, cols, a.view(B, A, H, M).transpose(1, 2))  # [B, H, A, A' + Tc]
         o = torch.matmul(w, kv[..., dh:]).transpose(1, 2).reshape(B * A, H, dh)  # [BA, H, Dh]
         ah = torch.bmm(a, slots.hp)  # [BA, H, h]
         return torch.cat([o, ah], -1).view(B, A, -1)

@@ -46,6 +46,17 @@ class Context:
 
 
 @dataclass
+class Frozen:
+    """Every vehicle's keys and values in the t = 0 pass (`P2DBM.frozen_states`), standing in
+    for the vehicles that a rollout step does not encode again (`rollout_step`'s `queries`):
+    per encoder layer the projection of that layer's input, per decoder layer the projection
+    of the encoding; [1, A, 2D] each."""
+
+    enc_kv: list
+    dec_kv: list
+
+
+@dataclass
 class Prediction:
     mean: torch.Tensor
     std: torch.Tensor
@@ -121,77 +132,100 @@ class P2DBM(nn.Module):
                        [layer.project(tok) for layer in self.dec_attn])
 
     # ---- per-agent memory slots: which tokens, their pair hiddens, masks ----
-    def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context) -> Slots:
+    def _slots(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, queries: torch.Tensor | None = None) -> Slots:
         """Slots of every agent: all A vehicles, its `road_neighbours` nearest road points,
         then every light, stop, pedestrian and route token, less the slots that no layer
         attends to (invalid or beyond the radius: their weight would be exactly 0), so M is the
         largest number of attended slots of any agent. Bank rows: vehicle j of batch row b is
         b*A + j; context token c of scene bc is B*A + bc*Tc + c (bc = 0 when one context
-        serves all B rollouts)."""
+        serves all B rollouts). queries [n] long (increasing, the ego first; None = all A):
+        the slots of these agents only, B * n rows (the keys are still all A vehicles)."""
         B, A = veh.shape[:2]
         dev = veh.device
+        vq = veh if queries is None else veh[:, queries]  # the agents whose slots these are
+        qidx = torch.arange(A, device=dev) if queries is None else queries
+        n = vq.shape[1]
         Bc, Tc = ctx.poses.shape[:2]
         R = ctx.sizes["road"]
         k = min(self.fc.road_neighbours, R)
         cpose, cvalid = ctx.poses.expand(B, -1, -1), ctx.valid.expand(B, -1)
-        d_road = torch.cdist(veh[..., :2], cpose[:, :R, :2])  # [B, A, R]
+        d_road = torch.cdist(vq[..., :2], cpose[:, :R, :2])  # [B, n, R]
         d_road = d_road.masked_fill(~cvalid[:, None, :R], float("inf"))
         road_idx = _nearest_road(d_road, cvalid[:, :R], k) if Bc > 1 else d_road.topk(k, dim=-1, largest=False).indices
         n_rest = Tc - R
         bi = torch.arange(B, device=dev)[:, None, None]
         # columns in [A vehicles | Tc context tokens]
-        cols = torch.cat([torch.arange(A, device=dev).expand(B, A, A), A + road_idx,
-                          (A + R + torch.arange(n_rest, device=dev)).expand(B, A, n_rest)], 2)  # [B, A, M]
+        cols = torch.cat([torch.arange(A, device=dev).expand(B, n, A), A + road_idx,
+                          (A + R + torch.arange(n_rest, device=dev)).expand(B, n, n_rest)], 2)  # [B, n, M]
         # one context for all rows (the planner): a plain row gather, cheaper than [bi, road_idx]
-        road_pose = (ctx.poses[0].index_select(0, road_idx.reshape(-1)).view(B, A, k, 3) if Bc == 1
+        road_pose = (ctx.poses[0].index_select(0, road_idx.reshape(-1)).view(B, n, k, 3) if Bc == 1
                      else cpose[bi, road_idx])
         road_valid = ctx.valid[0][road_idx] if ctx.valid.shape[0] == 1 else cvalid[bi, road_idx]
-        pose = torch.cat([veh[:, None, :, :3].expand(B, A, A, 3), road_pose,
-                          cpose[:, None, R:].expand(B, A, n_rest, 3)], 2)  # [B, A, M, 3]
-        valid = torch.cat([vmask[:, None].expand(B, A, A), road_valid,
-                           cvalid[:, None, R:].expand(B, A, n_rest)], 2)  # [B, A, M]
+        pose = torch.cat([veh[:, None, :, :3].expand(B, n, A, 3), road_pose,
+                          cpose[:, None, R:].expand(B, n, n_rest, 3)], 2)  # [B, n, M, 3]
+        valid = torch.cat([vmask[:, None].expand(B, n, A), road_valid,
+                           cvalid[:, None, R:].expand(B, n, n_rest)], 2)  # [B, n, M]
         kind = torch.cat([torch.zeros(A, dtype=torch.long, device=dev),
                           torch.full((k,), KINDS.index("road"), dtype=torch.long, device=dev), ctx.kind[R:]])  # [M]
         # j's pose in i's frame (x, y in units of scale_m)
-        xi, yi, ti = (veh[..., c, None] for c in range(3))
+        xi, yi, ti = (vq[..., c, None] for c in range(3))
         dx, dy = pose[..., 0] - xi, pose[..., 1] - yi
         c, s = torch.cos(ti), torch.sin(ti)
         x_ij, y_ij, th = c * dx + s * dy, -s * dx + c * dy, pose[..., 2] - ti
         near = x_ij.square() + y_ij.square() <= (self.fc.radius_m / self.fc.scale_m) ** 2
         base = valid & near
         is_route = (kind == KINDS.index("route"))[None, None]
-        is_ego = (torch.arange(A, device=dev) == 0)[None, :, None]
+        is_ego = (qidx == 0)[None, :, None]
         enc_route = is_ego if self.cfg.route_in_encoder else torch.zeros_like(is_ego)
         enc_mask, dec_mask = base & (~is_route | enc_route), base & (~is_route | is_ego)
         # a query with nothing to attend to (padding) attends to everything: no NaN
         enc_mask = enc_mask | ~enc_mask.any(-1, keepdim=True)
         dec_mask = dec_mask | ~dec_mask.any(-1, keepdim=True)
-        kind = kind.expand(B, A, -1)
+        kind = kind.expand(B, n, -1)
         keep = enc_mask | dec_mask
         M = int(keep.sum(-1).max())
         if M < keep.shape[-1]:  # attended slots first (stable: same order), the rest dropped
             sel = torch.argsort((~keep).to(torch.uint8), dim=-1, stable=True)[..., :M]
             cols, kind, enc_mask, dec_mask, x_ij, y_ij, th = (
                 t.gather(2, sel) for t in (cols, kind, enc_mask, dec_mask, x_ij, y_ij, th))
-        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, A, M, 4]
+        rel = torch.stack([x_ij, y_ij, torch.cos(th), torch.sin(th)], -1)  # [B, n, M, 4]
         w1 = self.rel_w1.weight  # [h, 4 + kinds]: the one-hot type column is a bias per slot
         tb = w1[:, 4:].T + self.rel_w1.bias  # [kinds, h]: the bias of each token type
-        hp = tb.index_select(0, kind.reshape(-1))  # [B*A*M, h], filled in place (no copies)
+        hp = tb.index_select(0, kind.reshape(-1))  # [B*n*M, h], filled in place (no copies)
         hp = hp.addmm_(rel.reshape(-1, 4), w1[:, :4].T).relu_()
         # bank rows, then head-major rows of the [N * H, 2 Dh] view of the bank
         ctx_row = B * A + (torch.arange(B, device=dev) * Tc if Bc > 1 else torch.zeros(B, dtype=torch.long, device=dev))
         rows = torch.where(cols < A, (torch.arange(B, device=dev) * A)[:, None, None] + cols, ctx_row[:, None, None] + cols - A)
         H = self.cfg.heads
-        rows = (rows[:, :, None, :] * H + torch.arange(H, device=dev)[:, None]).reshape(-1)  # [B*A*H*M]
-        bias = lambda m: torch.zeros(B * A, 1, M, device=dev).masked_fill_(~m.view(B * A, 1, M), float("-inf"))  # noqa: E731
-        return Slots(rows, cols, hp.reshape(B * A, M, -1), bias(enc_mask), bias(dec_mask))
+        rows = (rows[:, :, None, :] * H + torch.arange(H, device=dev)[:, None]).reshape(-1)  # [B*n*H*M]
+        bias = lambda m: torch.zeros(B * n, 1, M, device=dev).masked_fill_(~m.view(B * n, 1, M), float("-inf"))  # noqa: E731
+        return Slots(rows, cols, hp.reshape(B * n, M, -1), bias(enc_mask), bias(dec_mask))
 
-    def _encode(self, veh: torch.Tensor, slots: Slots, ctx: Context) -> torch.Tensor:
-        """-> the agents' encodings [B, A, D]."""
-        x = self._agents(veh)[:, :, None]  # [B, A, 1, D]
+    def _encode(self, veh: torch.Tensor, slots: Slots, ctx: Context, frozen: Frozen | None = None,
+                queries: torch.Tensor | None = None, kv_out: list | None = None) -> torch.Tensor:
+        """-> the agents' encodings [B, A, D]. With `frozen` and `queries` [n] (slots of those
+        agents only, `_slots`'s queries): only these agents are encoded, [B, n, D]; the other
+        vehicles' keys and values are the frozen ones. kv_out: collects every layer's keys and
+        values of the agents [B, A, 2D] (`frozen_states`)."""
+        some = frozen is not None and queries is not None
+        x = self._agents(veh[:, queries] if some else veh)[:, :, None]  # [B, A or n, 1, D] (queries[0] = 0: the ego)
         for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
-            x = ff(attn(x, attn.project(x[:, :, 0]), ctx.enc_kv[l], slots, slots.enc_bias))
+            kv = attn.project(x[:, :, 0])
+            if some:
+                kv = frozen.enc_kv[l].expand(veh.shape[0], -1, -1).index_copy(1, queries, kv)
+            if kv_out is not None:
+                kv_out.append(kv)
+            x = ff(attn(x, kv, ctx.enc_kv[l], slots, slots.enc_bias))
         return x[:, :, 0]
+
+    @torch.inference_mode()
+    def frozen_states(self, batch: dict, ctx: Context) -> Frozen:
+        """The t = 0 keys and values of every vehicle of a scene (batch of 1), for
+        `rollout_step(..., frozen=, queries=)`."""
+        veh, vmask = batch["veh"], batch["veh_mask"]
+        enc_kv: list = []
+        enc = self._encode(veh, self._slots(veh, vmask, ctx), ctx, kv_out=enc_kv)
+        return Frozen(enc_kv, [attn.project(enc) for attn in self.dec_attn])
 
     def _agents(self, veh: torch.Tensor) -> torch.Tensor:
         x = veh[..., 3:]
@@ -249,7 +283,8 @@ class P2DBM(nn.Module):
 
     @torch.inference_mode()
     def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, z: torch.Tensor,
-                     decode: torch.Tensor | None = None) -> torch.Tensor:
+                     decode: torch.Tensor | None = None, frozen: Frozen | None = None,
+                     queries: torch.Tensor | None = None) -> torch.Tensor:
         """The closed-loop planner's per-step pass: the first predicted step (0.5 s) of mode
         z[b, a] of every vehicle, i.e. `forward(dict(feats, veh=veh, veh_mask=vmask),
         context=ctx).mean[b, a, z[b, a], 0]`, without the work nobody reads: the last decoder
@@ -268,19 +303,35 @@ class P2DBM(nn.Module):
         decoded rows are those of the full pass (up to float rounding). The decoder with its
         K queries per vehicle is most of a pass (~85 % with 30 vehicles): a caller that needs
         some vehicles' steps only (the ego's is given by its candidate; vehicles that replay
-        their forecast) skips theirs."""
+        their forecast) skips theirs.
+
+        Approximation (`P2DBMConfig.freeze_far`): with `frozen` (`frozen_states` of the planned
+        scene) and queries [n] (increasing, the ego first, a superset of `decode`; default
+        decode = queries), only the vehicles `queries` are encoded; the others enter every
+        layer with their t = 0 keys and values (their token, not their pose: the pair terms
+        use the rolled-out poses), and have no slots of their own."""
         if self.training or self.cfg.variant == "cvae":
             raise ValueError("rollout_step needs a multimodal or unimodal model in eval mode")
         B, A = veh.shape[:2]
-        slots = self._slots(veh, vmask, ctx)
-        enc = self._encode(veh, slots, ctx)
-        q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
+        if frozen is not None and queries is not None:
+            slots = self._slots(veh, vmask, ctx, queries)
+            enc = self._encode(veh, slots, ctx, frozen, queries)  # [B, n, D]
+            q = enc[:, :, None] + self._anchors(A)[queries]
+            decode = queries if decode is None else decode
+            pos, nq = torch.searchsorted(queries, decode), len(queries)
+            keys = lambda l, attn: frozen.dec_kv[l].expand(B, -1, -1).index_copy(1, queries, attn.project(enc))  # noqa: E731
+        else:
+            slots = self._slots(veh, vmask, ctx)
+            enc = self._encode(veh, slots, ctx)
+            q = enc[:, :, None] + self._anchors(A)  # [B, A, K, D]
+            pos, nq = decode, A
+            keys = lambda l, attn: attn.project(enc)  # noqa: E731
         dec_slots = slots
         if decode is not None:
-            q, z, dec_slots = q[:, decode], z[:, decode], _slot_rows(slots, decode, B, A, self.cfg.heads)
+            q, z, dec_slots = q[:, pos], z[:, decode], _slot_rows(slots, pos, B, nq, self.cfg.heads)
         n, K, last = q.shape[1], q.shape[2], len(self.dec_attn) - 1
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
-            q = attn(q, attn.project(enc), ctx.dec_kv[l], dec_slots, dec_slots.dec_bias)
+            q = attn(q, keys(l, attn), ctx.dec_kv[l], dec_slots, dec_slots.dec_bias)
             if l < last:
                 q = sa(q.reshape(B * n, K, -1)).view(B, n, K, -1)
         x = _self_attend_one(self.dec_self[last], q.reshape(B * n, K, -1), z.reshape(-1))  # [Bn, D]

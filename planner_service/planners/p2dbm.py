@@ -125,6 +125,12 @@ class P2DBMConfig:
     forecast (any of its K modes) never comes within this distance of any candidate's ego plan
     at the same step: the ones the ego cannot meet within the horizon. Its price:
     tests/test_search_switches.py, benchmarks/bench_replan.py."""
+    freeze_far: bool = False
+    """Approximation (ours; off): with reactive_radius_m or reach_margin_m, the vehicles that
+    replay their forecast are not encoded again at each rollout step either: they enter every
+    layer with their keys and values of the t = 0 pass (their token; the pair terms still use
+    their replayed poses), and have no slots of their own, so a step encodes the reactive
+    vehicles only. Its price: tests/test_search_switches.py, benchmarks/bench_replan.py."""
     lane_modes: bool = False
     """Ours (off = the paper): where the route leaves the ego's lane ahead, the K learned ego
     modes a second time, decoded and rolled out with the ego's own lane as their route, so that
@@ -143,6 +149,9 @@ class P2DBMConfig:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
         if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0 or self.reach_margin_m < 0:
             raise ValueError("rollout_chunk, reactive_radius_m and reach_margin_m must be >= 0, rollout_threads >= 1")
+        if self.freeze_far and not (self.reactive_radius_m or self.reach_margin_m):
+            raise ValueError("freeze_far freezes the vehicles that replay their forecast: it needs reactive_radius_m "
+                             "or reach_margin_m")
         if not (self.learned_modes or self.proposals):
             raise ValueError("at least one candidate set: learned_modes or proposals")
         if not 0.0 <= self.worst_weight <= 1.0:
@@ -416,7 +425,8 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame).
     With a `judge`, a rollout that has collided leaves the model's batch (exact: nothing after
     its collision counts); its later states repeat its last one. cfg: the speed and
-    approximation switches (rollout_chunk, rollout_threads, reactive_radius_m, reach_margin_m)."""
+    approximation switches (rollout_chunk, rollout_threads, reactive_radius_m, reach_margin_m,
+    freeze_far)."""
     import torch
 
     from planner_service.world_model import advance, constant_accel_step, constant_velocity_step, replay_step
@@ -432,6 +442,9 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
     reacts = _reactive(f, fc, cand, cfg, model.fc.scale_m)  # [A] bool: these vehicles are decoded
     far = ~reacts
+    frozen = queries = None
+    if cfg.freeze_far and others == "reactive" and bool(far.any()):  # ... and only these are encoded
+        frozen, queries = model.frozen_states(f, fc.ctx), reacts.nonzero()[:, 0]
     out = []
     for t in range(steps):
         if t == 0:
@@ -452,10 +465,10 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             if not len(cols) or not run.any():
                 pass  # nothing to decode (a fixed ego among replayed vehicles) or nothing running
             elif run.all():
-                delta[:, cols] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx)
+                delta[:, cols] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx, frozen, queries)
             else:
                 delta[run.nonzero()[:, 0][:, None], cols] = _rollout_step(
-                    model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx)
+                    model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx, frozen, queries)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
@@ -500,17 +513,19 @@ def _reactive(feats: dict, fc: Forecast, cand: Candidates, cfg: P2DBMConfig, sca
     return reacts
 
 
-def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig, decode: Any = None) -> Any:
-    """model.rollout_step over B rollouts (only the vehicles `decode`, all if None), in chunks
-    of cfg.rollout_chunk on cfg.rollout_threads Python threads, each torch op on one thread
+def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig, decode: Any = None,
+                  frozen: Any = None, queries: Any = None) -> Any:
+    """model.rollout_step over B rollouts (only the vehicles `decode`, all if None; only the
+    vehicles `queries` encoded, with `frozen`: P2DBMConfig.freeze_far), in chunks of
+    cfg.rollout_chunk on cfg.rollout_threads Python threads, each torch op on one thread
     (see P2DBMConfig.rollout_chunk)."""
     import torch
 
     B, chunk = veh.shape[0], cfg.rollout_chunk
     if not chunk or B <= chunk:
-        return model.rollout_step(veh, vmask, ctx, z, decode)
+        return model.rollout_step(veh, vmask, ctx, z, decode, frozen, queries)
     parts = [slice(i, i + chunk) for i in range(0, B, chunk)]
-    args = [(veh[p], vmask[p], _rows(ctx, p), z[p], decode) for p in parts]
+    args = [(veh[p], vmask[p], _rows(ctx, p), z[p], decode, frozen, queries) for p in parts]
     if cfg.rollout_threads == 1:
         return torch.cat([model.rollout_step(*a) for a in args])
     threads = torch.get_num_threads()
