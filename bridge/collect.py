@@ -46,8 +46,9 @@ class _SceneSaver:
             self.payloads.append(encode_scene(scene))
 
 
-def collect_job(job: CollectJob) -> tuple[str, int, str]:
-    """Worker: run one episode, write its scenes file; returns (file name, scenes, outcome)."""
+def collect_job(job: CollectJob) -> tuple[str, int, str, str]:
+    """Worker: run one episode, write its scenes file; returns (file name, scenes, outcome,
+    why it could not run: SumoError's message, or "")."""
     import msgpack  # noqa: PLC0415
 
     from bridge.episode import EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
@@ -61,16 +62,16 @@ def collect_job(job: CollectJob) -> tuple[str, int, str]:
         planner = planners.make(job.planner, **dict(job.planner_kw))
         r = run_episode(EpisodeConfig(job.scenario, job.seed, job.planner), planner, [saver],
                         scenario=scen)
-        outcome = r.outcome
-    except SumoError:
-        outcome = "error"
+        outcome, why = r.outcome, ""
+    except SumoError as e:  # e.g. the ego's start stayed blocked: the episode is kept, empty
+        outcome, why = "error", str(e)
     tmp = job.path.with_suffix(".tmp")
     job.path.parent.mkdir(parents=True, exist_ok=True)
     with tmp.open("wb") as f:
         for p in saver.payloads:
             f.write(msgpack.packb(p, use_bin_type=True))
     tmp.replace(job.path)
-    return job.path.name, len(saver.payloads), outcome
+    return job.path.name, len(saver.payloads), outcome, why
 
 
 def count_scenes(path: Path) -> int:
@@ -103,6 +104,7 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
     have = {p.name: count_scenes(p) for p in folder.glob("*.scenes")}
     total = sum(have.values())
     outcomes: dict[str, int] = {}
+    errors: dict[str, int] = {}  # why episodes could not run, by the message's first clause
     bar = tqdm(total=samples, initial=min(total, samples), desc=desc, unit="scene", dynamic_ncols=True, file=sys.stderr)
     gen = _jobs(planner, scenarios, first_seed, folder, use_variants, planner_kw)
     seeds_used: set[int] = set()
@@ -124,7 +126,9 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
             done, _ = wait(futs, return_when=FIRST_COMPLETED)
             for f in done:
                 futs.pop(f)
-                name, n, outcome = f.result()
+                name, n, outcome, why = f.result()
+                if why:
+                    errors[why.split(":")[0]] = errors.get(why.split(":")[0], 0) + 1
                 have[name] = n
                 total += n
                 outcomes[outcome] = outcomes.get(outcome, 0) + 1
@@ -132,9 +136,12 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
                 bar.set_postfix(outcomes)
             submit_more()
     bar.close()
+    for why, n in sorted(errors.items(), key=lambda kv: -kv[1]):
+        print(f"{desc}: {n} episode(s) could not run ({why}); kept as empty files, the next seeds fill in",
+              file=sys.stderr)
     seeds_used |= {int(n.rsplit("__s", 1)[1].split(".")[0]) for n in have}  # also those of earlier runs
     return {"scenes": total, "episodes": len(have), "seeds": [min(seeds_used), max(seeds_used)] if seeds_used else [],
-            "outcomes_this_run": outcomes}
+            "outcomes_this_run": outcomes, "errors_this_run": errors}
 
 
 def collect(planner: str, scenarios: list[str], first_seed: int, samples: int, val_samples: int, out: Path,
