@@ -522,10 +522,11 @@ def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBM
     import torch
 
     B, chunk = veh.shape[0], cfg.rollout_chunk
+    more = () if frozen is None else (frozen, queries)  # (a model without the switch: model.naive)
     if not chunk or B <= chunk:
-        return model.rollout_step(veh, vmask, ctx, z, decode, frozen, queries)
+        return model.rollout_step(veh, vmask, ctx, z, decode, *more)
     parts = [slice(i, i + chunk) for i in range(0, B, chunk)]
-    args = [(veh[p], vmask[p], _rows(ctx, p), z[p], decode, frozen, queries) for p in parts]
+    args = [(veh[p], vmask[p], _rows(ctx, p), z[p], decode, *more) for p in parts]
     if cfg.rollout_threads == 1:
         return torch.cat([model.rollout_step(*a) for a in args])
     threads = torch.get_num_threads()
