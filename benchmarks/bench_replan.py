@@ -283,7 +283,13 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
     if args.profile:
+        print("where the time of one replan goes, exact (torch.profiler, self CPU time, the first scene):")
         print(profile_table(planner, scenes[0]))
+        fastest = list(VARIANTS)[-1]
+        print(f"... and with {fastest} (on {args.threads} Python thread(s) of one torch thread each):")
+        fast = planners.make("p2dbm", checkpoint=ckpt_path, samples=samples, plan_steps=steps, **keep,
+                             **VARIANTS[fastest][0], rollout_threads=args.threads)
+        print(profile_table(fast, scenes[0]))
     return 0
 
 
