@@ -129,3 +129,35 @@ def test_bench_refuses_more_vehicles_than_recorded():
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "--vehicles 99" in r.stderr
+
+
+def test_merged_weights_are_cached_only_while_the_parameters_stand(recorded):
+    """The gradient-free passes reuse the attention's merged weights (the fold of W_q, W_k W_2,
+    W_o, W_v W_2 and the stacked key/value projection); an in-place change of a parameter (an
+    optimiser step, load_state_dict) rebuilds them: the output is that of a fresh copy of the
+    changed model, bit for bit, and differs from before."""
+    import copy
+
+    p = preset("cpu")
+    torch.manual_seed(0)
+    model = P2DBM(p.model, p.features).eval()
+    f = to_tensors(featurize([recorded["suite"][0]], model.fc))
+    with torch.inference_mode():
+        before = model(f).mean
+        assert torch.equal(model(f).mean, before)  # from the cache
+    with torch.no_grad():
+        model.dec_attn[0].wk.weight.add_(0.05)  # in place: the version counter moves
+        model.rel_w2.bias.add_(0.05)  # shared by every layer's fold
+    fresh = copy.deepcopy(model)
+    for m in fresh.modules():  # a copy that never cached anything
+        if hasattr(m, "_weight_cache"):
+            m._weight_cache = {}
+    with torch.inference_mode():
+        after, ref = model(f).mean, fresh(f).mean
+    assert not torch.allclose(after, before)
+    assert torch.equal(after, ref)
+    with torch.enable_grad():  # training builds them anew and keeps the gradient path
+        model.train()
+        out = model(f).mean.sum()
+        out.backward()
+    assert model.dec_attn[0].wq.weight.grad is not None and model.rel_w2.weight.grad is not None

@@ -83,13 +83,32 @@ class RelPoseCrossAttention(nn.Module):
         self.wq, self.wk, self.wv, self.wo = (nn.Linear(dim, dim) for _ in range(4))
         self.rel_w2 = [rel_w2]  # shared across layers; a list so it is not registered twice
         self.drop = nn.Dropout(dropout)
+        self._weight_cache: dict = {}  # `_cached`: merged weights of the gradient-free passes
 
     def project(self, tokens: torch.Tensor) -> torch.Tensor:
         """tokens [..., D] -> keys and values [..., H * 2 * Dh] (per head: Dh keys, Dh values)."""
+        w, b = self._cached("kv", self._kv_weights)
+        return F.linear(self.ln_mem(tokens), w, b)
+
+    def _kv_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         H, dh, D = self.heads, self.dh, self.dh * self.heads
         w = torch.stack([self.wk.weight.view(H, dh, D), self.wv.weight.view(H, dh, D)], 1).reshape(2 * D, D)
         b = torch.stack([self.wk.bias.view(H, dh), self.wv.bias.view(H, dh)], 1).reshape(2 * D)
-        return F.linear(self.ln_mem(tokens), w, b)
+        return w, b
+
+    def _cached(self, name: str, make) -> tuple:
+        """make()'s merged weights, computed once while no parameter they come from changes
+        (without gradients only: the planner's passes; a training step builds them anew).
+        The key is every source parameter's storage and version counter, which every in-place
+        update (an optimiser step, load_state_dict) bumps: the same weights, bit for bit."""
+        if torch.is_grad_enabled():
+            return make()
+        src = (self.wq, self.wk, self.wv, self.wo, self.rel_w2[0])
+        key = tuple((t.data_ptr(), t._version) for m in src for t in (m.weight, m.bias))
+        hit = self._weight_cache.get(name)
+        if hit is None or hit[0] != key:
+            hit = self._weight_cache[name] = (key, make())
+        return hit[1]
 
     def folded(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """-> W, b of [q | (W_k W_2)^T q] / sqrt(Dh) (per head), and W, b of the output
@@ -115,7 +134,7 @@ class RelPoseCrossAttention(nn.Module):
         [BA, 1, M] (slots.enc_bias or dec_bias). -> [B, A, K, D]."""
         B, A, K, D = x.shape
         BA, H, dh, M = B * A, self.heads, self.dh, slots.slots
-        w_in, b_in, w_out, b_out = self.folded()
+        w_in, b_in, w_out, b_out = self._cached("folded", self.folded)
         qq = F.linear(self.ln_q(x), w_in, b_in).view(BA, K, H, -1).transpose(1, 2).contiguous()  # [BA, H, K, Dh+h]
         q, qf = qq[..., :dh], qq[..., dh:]
         if K == 1:  # one query per agent: scores against every token, no per-pair gather of keys
