@@ -86,10 +86,13 @@ def _recorded_scenes(n):
     return [decode_scene(b) for b in sets["suite"][:n]]
 
 
+@pytest.mark.usefixtures("one_torch_thread")
 @pytest.mark.parametrize("name", ["p2dbm", "p2dbm_route"])
 def test_pruning_collided_rollouts_is_exact_on_recorded_scenes(name):
     """Dropping collided rollouts from the model's batch changes no value (recorded dense SUMO
-    scenes, the shipped checkpoint)."""
+    scenes, the shipped checkpoint), bit for bit on one torch thread (as the other exactness
+    tests; with two, MKL splits a matmul by its row count, so a smaller batch can round a row
+    differently: 1.2e-7 on an AMD EPYC)."""
     out = {}
     for prune in (False, True):
         pl = planners.make(name, samples=2, prune_collided=prune)

@@ -53,13 +53,17 @@ def _min_ade(model: P2DBM, b: dict) -> float:
 def test_tiny_batch_overfits():
     """minADE on one sample falls at least tenfold (the Gaussian NLL itself goes negative, so
     a ratio of losses means nothing). Plain Adam, no clipping: this tests capacity and
-    gradients (cosine decay, as in training, so the NLL's noise settles: ~30x here)."""
+    gradients (cosine decay, as in training, so the NLL's noise settles). 600 steps: with 400
+    the fall was ~30x on an Intel Xeon (AVX-512) but 7.8x on an AMD EPYC (AVX2), whose float
+    rounding takes the run elsewhere before it settles; with 600, 317x (1 thread) and 170x (2)
+    there."""
     torch.manual_seed(0)
     model, b = tiny().train(), {k: v[:1] for k, v in _batch((1,)).items()}
     before = _min_ade(model, b)
+    steps = 600
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / 400)))
-    for _ in range(400):
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)))
+    for _ in range(steps):
         total, _ = loss(model(b), b["fut"], b["fut_mask"], b["veh_mask"])
         opt.zero_grad()
         total.backward()
