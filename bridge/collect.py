@@ -128,7 +128,8 @@ def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: 
                 futs.pop(f)
                 name, n, outcome, why = f.result()
                 if why:
-                    errors[why.split(":")[0]] = errors.get(why.split(":")[0], 0) + 1
+                    reason = why.split(":")[0]
+                    errors[reason] = errors.get(reason, 0) + 1
                 have[name] = n
                 total += n
                 outcomes[outcome] = outcomes.get(outcome, 0) + 1

@@ -116,7 +116,7 @@ def test_reach_margin_chooses_the_exact_candidate_on_95_percent_of_recorded_scen
 
 
 def test_frozen_keys_of_the_scene_itself_give_the_full_pass(scenes):
-    """rollout_step(frozen=, queries=) on the planned scene itself, where the frozen t = 0 keys
+    """rollout_step(frozen=) on the planned scene itself, where the frozen t = 0 keys
     and values are the true ones: the queried vehicles' rows are the full pass's (up to float
     rounding: the slot lists are padded to fewer slots), with and without a decode subset."""
     from planner_service.model.features import featurize, to_tensors
@@ -129,15 +129,15 @@ def test_frozen_keys_of_the_scene_itself_give_the_full_pass(scenes):
         veh, vmask = f["veh"].expand(B, -1, -1).clone(), f["veh_mask"].expand(B, -1)
         z = torch.randint(0, model.cfg.modes, (B, A), generator=torch.Generator().manual_seed(0))
         full = model.rollout_step(veh, vmask, ctx, z)
-        frozen = model.frozen_states(f, ctx)
         q = torch.tensor([0, 2, 5, A - 1])
-        sub = model.rollout_step(veh, vmask, ctx, z, frozen=frozen, queries=q)
+        frozen = model.frozen_states(f, ctx, q)
+        sub = model.rollout_step(veh, vmask, ctx, z, frozen=frozen)
         torch.testing.assert_close(sub, full[:, q], atol=1e-5, rtol=0)
         d = torch.tensor([2, A - 1])
-        torch.testing.assert_close(model.rollout_step(veh, vmask, ctx, z, d, frozen, q), full[:, d], atol=1e-5, rtol=0)
+        torch.testing.assert_close(model.rollout_step(veh, vmask, ctx, z, d, frozen), full[:, d], atol=1e-5, rtol=0)
         moved = veh.clone()
         moved[:, 1:, :2] += 0.02  # the others moved: the frozen keys are no longer theirs
-        assert not torch.allclose(model.rollout_step(moved, vmask, ctx, z, frozen=frozen, queries=q),
+        assert not torch.allclose(model.rollout_step(moved, vmask, ctx, z, frozen=frozen),
                                   model.rollout_step(moved, vmask, ctx, z)[:, q], atol=1e-5)
 
 
@@ -151,10 +151,10 @@ def test_freeze_far_chooses_the_exact_candidate_on_95_percent_of_recorded_scenes
     encoded = []
     real = network.P2DBM._encode
 
-    def counted(self, veh, slots, ctx, frozen=None, queries=None, kv_out=None):
+    def counted(self, veh, slots, ctx, frozen=None, kv_out=None):
         if veh.shape[0] > 1:  # the rollouts' passes (the t = 0 pass has a batch of 1)
-            encoded.append((veh.shape[1] if queries is None else len(queries), veh.shape[1]))
-        return real(self, veh, slots, ctx, frozen, queries, kv_out)
+            encoded.append((veh.shape[1] if frozen is None else len(frozen.queries), veh.shape[1]))
+        return real(self, veh, slots, ctx, frozen, kv_out)
 
     pairs = []
     for name in ("p2dbm_route", "p2dbm"):

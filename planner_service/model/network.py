@@ -48,12 +48,14 @@ class Context:
 @dataclass
 class Frozen:
     """Every vehicle's keys and values in the t = 0 pass (`P2DBM.frozen_states`), standing in
-    for the vehicles that a rollout step does not encode again (`rollout_step`'s `queries`):
-    per encoder layer the projection of that layer's input, per decoder layer the projection
-    of the encoding; [1, A, 2D] each."""
+    for the vehicles that a rollout step does not encode again: per encoder layer the
+    projection of that layer's input, per decoder layer the projection of the encoding;
+    [1, A, 2D] each. queries [n] long (increasing, the ego first): the vehicles that are
+    encoded at every step."""
 
     enc_kv: list
     dec_kv: list
+    queries: torch.Tensor
 
 
 @dataclass
@@ -202,30 +204,29 @@ class P2DBM(nn.Module):
         return Slots(rows, cols, hp.reshape(B * n, M, -1), bias(enc_mask), bias(dec_mask))
 
     def _encode(self, veh: torch.Tensor, slots: Slots, ctx: Context, frozen: Frozen | None = None,
-                queries: torch.Tensor | None = None, kv_out: list | None = None) -> torch.Tensor:
-        """-> the agents' encodings [B, A, D]. With `frozen` and `queries` [n] (slots of those
-        agents only, `_slots`'s queries): only these agents are encoded, [B, n, D]; the other
-        vehicles' keys and values are the frozen ones. kv_out: collects every layer's keys and
-        values of the agents [B, A, 2D] (`frozen_states`)."""
-        some = frozen is not None and queries is not None
-        x = self._agents(veh[:, queries] if some else veh)[:, :, None]  # [B, A or n, 1, D] (queries[0] = 0: the ego)
+                kv_out: list | None = None) -> torch.Tensor:
+        """-> the agents' encodings [B, A, D]. With `frozen` (slots of its queries only,
+        `_slots`'s queries): only those n agents are encoded, [B, n, D]; the other vehicles'
+        keys and values are the frozen ones. kv_out: collects every layer's keys and values of
+        the agents [B, A, 2D] (`frozen_states`)."""
+        x = self._agents(veh if frozen is None else veh[:, frozen.queries])[:, :, None]  # [B, A or n, 1, D] (the ego first)
         for l, (attn, ff) in enumerate(zip(self.enc_attn, self.enc_ff)):
             kv = attn.project(x[:, :, 0])
-            if some:
-                kv = frozen.enc_kv[l].expand(veh.shape[0], -1, -1).index_copy(1, queries, kv)
+            if frozen is not None:
+                kv = frozen.enc_kv[l].expand(veh.shape[0], -1, -1).index_copy(1, frozen.queries, kv)
             if kv_out is not None:
                 kv_out.append(kv)
             x = ff(attn(x, kv, ctx.enc_kv[l], slots, slots.enc_bias))
         return x[:, :, 0]
 
     @torch.inference_mode()
-    def frozen_states(self, batch: dict, ctx: Context) -> Frozen:
+    def frozen_states(self, batch: dict, ctx: Context, queries: torch.Tensor) -> Frozen:
         """The t = 0 keys and values of every vehicle of a scene (batch of 1), for
-        `rollout_step(..., frozen=, queries=)`."""
+        `rollout_step(..., frozen=)` encoding the vehicles `queries` only."""
         veh, vmask = batch["veh"], batch["veh_mask"]
         enc_kv: list = []
         enc = self._encode(veh, self._slots(veh, vmask, ctx), ctx, kv_out=enc_kv)
-        return Frozen(enc_kv, [attn.project(enc) for attn in self.dec_attn])
+        return Frozen(enc_kv, [attn.project(enc) for attn in self.dec_attn], queries)
 
     def _agents(self, veh: torch.Tensor) -> torch.Tensor:
         x = veh[..., 3:]
@@ -283,8 +284,7 @@ class P2DBM(nn.Module):
 
     @torch.inference_mode()
     def rollout_step(self, veh: torch.Tensor, vmask: torch.Tensor, ctx: Context, z: torch.Tensor,
-                     decode: torch.Tensor | None = None, frozen: Frozen | None = None,
-                     queries: torch.Tensor | None = None) -> torch.Tensor:
+                     decode: torch.Tensor | None = None, frozen: Frozen | None = None) -> torch.Tensor:
         """The closed-loop planner's per-step pass: the first predicted step (0.5 s) of mode
         z[b, a] of every vehicle, i.e. `forward(dict(feats, veh=veh, veh_mask=vmask),
         context=ctx).mean[b, a, z[b, a], 0]`, without the work nobody reads: the last decoder
@@ -306,16 +306,17 @@ class P2DBM(nn.Module):
         their forecast) skips theirs.
 
         Approximation (`P2DBMConfig.freeze_far`): with `frozen` (`frozen_states` of the planned
-        scene) and queries [n] (increasing, the ego first, a superset of `decode`; default
-        decode = queries), only the vehicles `queries` are encoded; the others enter every
+        scene; its queries [n] a superset of `decode`, default decode = queries), only the
+        vehicles `frozen.queries` are encoded; the others enter every
         layer with their t = 0 keys and values (their token, not their pose: the pair terms
         use the rolled-out poses), and have no slots of their own."""
         if self.training or self.cfg.variant == "cvae":
             raise ValueError("rollout_step needs a multimodal or unimodal model in eval mode")
         B, A = veh.shape[:2]
-        if frozen is not None and queries is not None:
+        if frozen is not None:
+            queries = frozen.queries
             slots = self._slots(veh, vmask, ctx, queries)
-            enc = self._encode(veh, slots, ctx, frozen, queries)  # [B, n, D]
+            enc = self._encode(veh, slots, ctx, frozen)  # [B, n, D]
             q = enc[:, :, None] + self._anchors(A)[queries]
             decode = queries if decode is None else decode
             pos, nq = torch.searchsorted(queries, decode), len(queries)

@@ -442,9 +442,9 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
     reacts = _reactive(f, fc, cand, cfg, model.fc.scale_m)  # [A] bool: these vehicles are decoded
     far = ~reacts
-    frozen = queries = None
+    frozen = None
     if cfg.freeze_far and others == "reactive" and bool(far.any()):  # ... and only these are encoded
-        frozen, queries = model.frozen_states(f, fc.ctx), reacts.nonzero()[:, 0]
+        frozen = model.frozen_states(f, fc.ctx, reacts.nonzero()[:, 0])
     out = []
     for t in range(steps):
         if t == 0:
@@ -465,10 +465,10 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             if not len(cols) or not run.any():
                 pass  # nothing to decode (a fixed ego among replayed vehicles) or nothing running
             elif run.all():
-                delta[:, cols] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx, frozen, queries)
+                delta[:, cols] = _rollout_step(model, veh, vmask, ctx, cand.z, cfg, idx, frozen)
             else:
                 delta[run.nonzero()[:, 0][:, None], cols] = _rollout_step(
-                    model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx, frozen, queries)
+                    model, veh[run], vmask[run], _rows(ctx, run), cand.z[run], cfg, idx, frozen)
         else:
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
@@ -514,15 +514,15 @@ def _reactive(feats: dict, fc: Forecast, cand: Candidates, cfg: P2DBMConfig, sca
 
 
 def _rollout_step(model: Any, veh: Any, vmask: Any, ctx: Any, z: Any, cfg: P2DBMConfig, decode: Any = None,
-                  frozen: Any = None, queries: Any = None) -> Any:
-    """model.rollout_step over B rollouts (only the vehicles `decode`, all if None; only the
-    vehicles `queries` encoded, with `frozen`: P2DBMConfig.freeze_far), in chunks of
+                  frozen: Any = None) -> Any:
+    """model.rollout_step over B rollouts (only the vehicles `decode`, all if None; only
+    `frozen.queries` encoded, with `frozen`: P2DBMConfig.freeze_far), in chunks of
     cfg.rollout_chunk on cfg.rollout_threads Python threads, each torch op on one thread
     (see P2DBMConfig.rollout_chunk)."""
     import torch
 
     B, chunk = veh.shape[0], cfg.rollout_chunk
-    more = () if frozen is None else (frozen, queries)  # (a model without the switch: model.naive)
+    more = () if frozen is None else (frozen,)  # (a model without the switch: model.naive)
     if not chunk or B <= chunk:
         return model.rollout_step(veh, vmask, ctx, z, decode, *more)
     parts = [slice(i, i + chunk) for i in range(0, B, chunk)]
