@@ -2,7 +2,8 @@
 
 Layout of OUT/: train/ and val/ with one file per episode, `<scenario>__s<seed>.scenes`: the
 `encode_scene` payloads (msgpack bin objects, concatenated) of every 5th tick (0.5 s), in
-order; manifest.json (command, seeds, counts). Crashed and stalled episodes stay in, as in the
+order; beside it `<scenario>__s<seed>.targets`, the driver's answer (`encode_target`) to each of
+those scenes, in the same order; manifest.json (command, seeds, counts). Crashed and stalled episodes stay in, as in the
 paper. Train seeds start at `--seeds` (>= 1000, never the benchmark's 0-19); validation seeds
 start at VAL_SEED_OFFSET. An interrupted collection resumes: finished files are kept.
 
@@ -23,6 +24,7 @@ from pathlib import Path
 SAVE_EVERY_TICKS = 5  # 0.5 s at dt = 0.1 s (reference: --save_rate 5 at 10 FPS)
 VAL_SEED_OFFSET = 900_000
 MIN_TRAIN_SEED = 1000
+TARGETS_SUFFIX = ".targets"  # beside each scenes file: the planner's encode_target payload per saved scene
 
 
 @dataclass(frozen=True)
@@ -36,14 +38,25 @@ class CollectJob:
 
 
 class _SceneSaver:
+    """Keeps every SAVE_EVERY_TICKS-th scene and the planner's answer to it (the target's
+    diagnostics: chosen candidate, every candidate's value, the planned ego trajectory: what a
+    search knows beyond the logged future, for expert iteration)."""
+
     def __init__(self) -> None:
         self.payloads: list[bytes] = []
+        self.targets: list[bytes] = []
 
     def on_scene(self, scene) -> None:
         from planner_service.wire import encode_scene  # noqa: PLC0415
 
         if scene.seq % SAVE_EVERY_TICKS == 0:
             self.payloads.append(encode_scene(scene))
+
+    def on_target(self, scene, target) -> None:
+        from planner_service.wire import encode_target  # noqa: PLC0415
+
+        if scene.seq % SAVE_EVERY_TICKS == 0:
+            self.targets.append(encode_target(target))
 
 
 def collect_job(job: CollectJob) -> tuple[str, int, str, str]:
@@ -65,13 +78,21 @@ def collect_job(job: CollectJob) -> tuple[str, int, str, str]:
         outcome, why = r.outcome, ""
     except SumoError as e:  # e.g. the ego's start stayed blocked: the episode is kept, empty
         outcome, why = "error", str(e)
-    tmp = job.path.with_suffix(".tmp")
     job.path.parent.mkdir(parents=True, exist_ok=True)
-    with tmp.open("wb") as f:
-        for p in saver.payloads:
-            f.write(msgpack.packb(p, use_bin_type=True))
-    tmp.replace(job.path)
+    if len(saver.targets) == len(saver.payloads):  # the targets first: a scenes file is the "done" mark
+        _write_stream(job.path.with_suffix(TARGETS_SUFFIX), saver.targets)
+    _write_stream(job.path, saver.payloads)
     return job.path.name, len(saver.payloads), outcome, why
+
+
+def _write_stream(path: Path, payloads: list[bytes]) -> None:
+    import msgpack  # noqa: PLC0415
+
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("wb") as f:
+        for p in payloads:
+            f.write(msgpack.packb(p, use_bin_type=True))
+    tmp.replace(path)
 
 
 def count_scenes(path: Path) -> int:
