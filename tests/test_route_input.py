@@ -18,10 +18,12 @@ from tests.synthetic import make_episode
 from tests.test_model import TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-CKPT_DIR = Path(__file__).resolve().parents[1] / "planner_service" / "checkpoints"
-ROUTE_CKPT = CKPT_DIR / "cpu_multimodal_routeframe.pt"
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "planner_service" / "checkpoints"
+MOVED = ROOT / "results" / "checkpoints"  # checkpoints no registered planner loads
+ROUTE_CKPT = MOVED / "cpu_multimodal_routeframe.pt"
 """Route-aware data, the route in the encoder and the ego's modes in the route's frame
-(cpu_multimodal_route.pt, the same data without the route frame, moved it by -0.04 m)."""
+(results/checkpoints/cpu_multimodal_route.pt, the same data without the route frame, moved it by -0.04 m)."""
 MIN_FOLLOW_M = 2.0
 """Mirroring a left-turn route must move the ego's expected endpoint (probability-weighted over
 the modes) at least this far to the right (the shipped decoder-only checkpoint: <= 0.07 m)."""
@@ -55,7 +57,7 @@ def test_route_in_encoder_reaches_the_other_vehicles_only_with_the_flag(in_encod
 
 def test_old_checkpoints_load_with_the_old_route_path():
     """The shipped checkpoints predate the flag: they load as decoder-only, 4 route points."""
-    model, meta = checkpoint.load(CKPT_DIR / "cpu_multimodal.pt")
+    model, meta = checkpoint.load(SHIPPED / "cpu_multimodal.pt")
     assert "route_in_encoder" not in meta["model"]
     assert model.cfg.route_in_encoder is False and model.fc.route_points == 4
 
@@ -208,7 +210,7 @@ def junction_scenes():
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("ckpt", [ROUTE_CKPT, CKPT_DIR / "cpu_multimodal_routeframe_e10.pt"], ids=["step100", "e10"])
+@pytest.mark.parametrize("ckpt", [ROUTE_CKPT, MOVED / "cpu_multimodal_routeframe_e10.pt"], ids=["step100", "e10"])
 def test_the_route_decides_where_the_trained_ego_modes_go(junction_scenes, ckpt):
     """The route-frame checkpoints (step 100, and the run at the end of its 10 epochs): at the
     stop line of a T junction, the route turning left vs the same route mirrored (turning
