@@ -25,8 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.support import open_hub, serve, stop  # noqa: E402
-from tests.synthetic import synthetic_scene  # noqa: E402
+from fixtures.scenes import synthetic_scene  # noqa: E402
+from fixtures.services import open_hub, serve, stop  # noqa: E402
 
 
 class _WarmupFailed(RuntimeError):

@@ -58,9 +58,9 @@ def cut(scene, n: int):
 
 
 def scenes_for(vehicles: int) -> list:
-    import record_scenes
+    from fixtures.scenes import recorded_scenes
 
-    sets = record_scenes.load()
+    sets = recorded_scenes()
     pool = sets["suite"] if vehicles <= min(s.num_vehicles for s in sets["suite"]) else sets["wide"]
     if vehicles > min(s.num_vehicles for s in pool):
         from planner_service.cli import UserError

@@ -21,7 +21,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,13 +30,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
-    from record_scenes import load
-
+    from fixtures.scenes import recorded_scenes
     from planner_service.planners import make, parse_kwargs, set_torch_threads
 
     set_torch_threads(args.threads)
     kw = parse_kwargs(args.options)
-    scenes = [s for v in load().values() for s in v]
+    scenes = [s for v in recorded_scenes().values() for s in v]
     base, new = make(args.planner, replan_every=1), make(args.planner, replan_every=1, **kw)
     times: dict[str, list[float]] = {"registered": [], "with options": []}
     counts: dict[str, list[int]] = {"registered": [], "with options": []}

@@ -21,7 +21,7 @@ data under the same load. Configurations:
   serial  `after`'s chunks one after the other on `--threads` torch threads
 
 `--no-trim` turns trimming off in every configuration. Without --data or --store it uses
-synthetic scenes (tests/synthetic.py); `--data DIR` uses DIR's existing store that has a
+synthetic scenes (fixtures/scenes.py); `--data DIR` uses DIR's existing store that has a
 training split (the one `p2dbm dataset` built; `--route-points/--route-stride` choose among
 several) or builds the preset's. Prints per configuration the step p50 / p90 and samples/s at
 the p50 step (batch / p50 step time), then every configuration's ratio to the first."""
@@ -117,7 +117,7 @@ def main() -> None:
     specs = {c: parse_config(c) for c in configs}
     data, store_dir = args.data, args.store
     if data is None and store_dir is None:
-        from tests.synthetic import write_collection
+        from fixtures.scenes import write_collection
 
         data = write_collection(Path(tempfile.mkdtemp()) / "syn", range(0, 30), range(100, 102), n_scenes=20)
     elif store_dir is None and (data / "manifest.json").is_file():

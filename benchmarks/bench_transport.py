@@ -2,7 +2,7 @@
 
     p2dbm bench transport [--n 2000]        (or: python benchmarks/bench_transport.py)
 
-Scene: 50 vehicles, 1000 road points (tests/synthetic.py). Prints p50/p99 of
+Scene: 50 vehicles, 1000 road points (fixtures/scenes.py). Prints p50/p99 of
   encode / decode             the scene codec alone (wire.encode_scene / decode_scene)
   bare get                    session.get of the scene to a queryable in another process that
                               answers a fixed target at once (zenoh's own floor on this machine)
@@ -34,8 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fixtures.scenes import synthetic_scene  # noqa: E402
 from planner_service import wire  # noqa: E402
-from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 def _echo_factory():

@@ -19,7 +19,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "benchmarks" / "data" / "dense_scenes.msgpack"
+sys.path.insert(0, str(ROOT))
+
+from fixtures.scenes import DENSE_SCENES as DEFAULT_OUT  # noqa: E402  (read back by fixtures.scenes.recorded_scenes)
+
 # (set, scenario, seed, observation radius m or None = the bridge's own)
 EPISODES = [("suite", "onramp_then_drop", 103, None), ("suite", "onramp_then_drop", 102, None),
             ("suite", "lane_drop_zipper", 103, None),
@@ -80,16 +83,6 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_bytes(msgpack.packb({"command": "python benchmarks/record_scenes.py", "sets": sets}, use_bin_type=True))
     print(f"wrote {args.out} ({args.out.stat().st_size // 1024} KiB)")
     return 0
-
-
-def load(path: Path = DEFAULT_OUT) -> dict:
-    """-> {set name: [Scene]} from a recorded file."""
-    import msgpack
-
-    from planner_service.wire import decode_scene
-
-    d = msgpack.unpackb(Path(path).read_bytes())
-    return {name: [decode_scene(b) for b in blobs] for name, blobs in d["sets"].items()}
 
 
 if __name__ == "__main__":

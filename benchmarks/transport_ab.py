@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _scene():
     try:
-        from tests.synthetic import synthetic_scene
+        from fixtures.scenes import synthetic_scene
     except ImportError:  # older trees kept it in the wire module
         from planner_service.wire import synthetic_scene
     return synthetic_scene("bench", seq=1, vehicles=50, road=1000)

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from fixtures.scenes import synthetic_scene
 from planner_service import planners
 from planner_service.wire import empty_scene, validate_target
-from tests.synthetic import synthetic_scene
 
 LIMIT = 14.0
 

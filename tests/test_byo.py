@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from tests.support import ROOT
+from fixtures import ROOT
 
 pytest.importorskip("sumolib")
 
@@ -51,7 +51,7 @@ def _run(tmp_path, *args: str) -> tuple[int, int]:
     from bridge.recording import read_recording
 
     rec = tmp_path / "run.mcap"
-    out = subprocess.run([sys.executable, "-m", "planner_service.cli", "run", "--planner", "autopilot", "--inproc",
+    out = subprocess.run([sys.executable, "-m", "p2dbm_cli", "run", "--planner", "autopilot", "--inproc",
                           "--quiet", "--time-limit", "15", "--out", str(tmp_path / "o"), "--record", str(rec), *args],
                          capture_output=True, text=True, timeout=180, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert out.returncode == 0, out.stderr

@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
+from fixtures import ROOT
 from planner_service import transport
-from tests.support import ROOT
 
 pytestmark = pytest.mark.integration
 
@@ -87,7 +87,7 @@ CASES = [
 
 def _run(argv: list[str], tmp_path) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT), **{transport.LOCAL_PORT_ENV: str(40000 + os.getpid() % 20000)})
-    return subprocess.run([sys.executable, "-m", "planner_service.cli", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "p2dbm_cli", *argv], capture_output=True, text=True,
                           timeout=180, cwd=tmp_path if argv[0] in ("collect", "eval") else ROOT, env=env)
 
 

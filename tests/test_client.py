@@ -10,9 +10,10 @@ import time
 import pytest
 
 from bridge.client import Discovery, PlannerUnavailable, RemotePlanner, find_or_spawn
+from fixtures import ROOT
+from fixtures.scenes import synthetic_scene
+from fixtures.services import open_hub, serve
 from planner_service import transport, wire
-from tests.support import ROOT, open_hub, serve
-from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 

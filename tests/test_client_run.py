@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
+from fixtures import ROOT
 from planner_service import transport
-from tests.support import ROOT
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("libsumo")
@@ -52,7 +52,7 @@ def test_no_spawn_refuses_in_one_line(tmp_path):
 def test_planner_killed_mid_episode_ends_planner_unavailable_exit_3(tmp_path):
     import socket
 
-    from tests.support import serve, wait_until
+    from fixtures.services import serve, wait_until
 
     def listening() -> bool:
         with socket.socket() as s:

@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fixtures.scenes import make_episode, write_collection
 from planner_service.data.episodes import DataError, episode_samples, futures, read_episode
 from planner_service.data.store import Store, ensure_store
 from planner_service.model.config import FeatureConfig
 from planner_service.model.features import featurize_scene
-from tests.synthetic import make_episode, write_collection
 
 FC = FeatureConfig()
 

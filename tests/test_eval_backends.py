@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
+from fixtures import ROOT
 from planner_service import transport
-from tests.support import ROOT
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("libsumo")

@@ -8,12 +8,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from fixtures.scenes import synthetic_scene  # noqa: E402
 from planner_service import planners  # noqa: E402
 from planner_service.model import checkpoint as ckpt  # noqa: E402
 from planner_service.model.config import preset  # noqa: E402
 from planner_service.model.network import P2DBM  # noqa: E402
 from planner_service.planners.learned import load_model  # noqa: E402
-from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 def _tiny(path, seed):

@@ -7,11 +7,11 @@ import math
 import pytest
 import torch
 
+from fixtures.scenes import make_episode
 from planner_service.model.config import FeatureConfig, ModelConfig, preset
 from planner_service.model.features import featurize, to_tensors
 from planner_service.model.loss import loss
 from planner_service.model.network import P2DBM, count_parameters
-from tests.synthetic import make_episode
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from fixtures.scenes import make_episode, recorded_scenes
 from planner_service import planners
 from planner_service.model import checkpoint as ckpt
 from planner_service.model.config import preset
@@ -19,18 +20,15 @@ from planner_service.model.features import featurize, to_tensors
 from planner_service.model.naive import NaiveModel, naive_forward
 from planner_service.model.network import P2DBM
 from planner_service.planners.p2dbm import DEFAULT_CHECKPOINT
-from tests.synthetic import make_episode
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import record_scenes  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
 def recorded():
-    return record_scenes.load()
+    return recorded_scenes()
 
 
 @pytest.fixture(scope="module")

@@ -1,17 +1,16 @@
 """The closed-loop planner on synthetic scenes with a tiny random checkpoint (no SUMO)."""
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
+from fixtures.scenes import recorded_scenes, synthetic_scene  # noqa: E402
 from planner_service import planners  # noqa: E402
 from planner_service.model import checkpoint as ckpt  # noqa: E402
 from planner_service.model.config import preset  # noqa: E402
 from planner_service.model.network import P2DBM  # noqa: E402
-from tests.synthetic import synthetic_scene  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +76,7 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path):
 
 
 def _recorded_scenes(n):
-    import msgpack
-
-    from planner_service.wire import decode_scene
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "dense_scenes.msgpack"
-    sets = msgpack.unpackb(path.read_bytes())["sets"]
-    return [decode_scene(b) for b in sets["suite"][:n]]
+    return recorded_scenes()["suite"][:n]
 
 
 @pytest.mark.usefixtures("one_torch_thread")

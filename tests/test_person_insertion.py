@@ -8,7 +8,7 @@ import pytest
 import sumo_scenarios
 from bridge import traffic
 from bridge.sumo_world import EGO_ID, PERSON_INSERT_CLEARANCE_M, SumoWorld
-from tests.support import FixedTarget
+from fixtures.services import FixedTarget
 
 
 @pytest.mark.integration

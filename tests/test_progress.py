@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from bridge.progress import ProgressLine
-from tests.support import ROOT
-from tests.synthetic import synthetic_scene
+from fixtures import ROOT
+from fixtures.scenes import synthetic_scene
 
 
 def test_the_line_shows_sim_time_ticks_planner_ms_and_misses():
@@ -32,7 +32,7 @@ def test_the_line_shows_sim_time_ticks_planner_ms_and_misses():
 
 def _run_on_a_tty(tmp_path, *extra: str) -> tuple[int, str, str]:
     master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "planner_service.cli", "run", "--inproc", "--time-limit", "2",
+    proc = subprocess.Popen([sys.executable, "-m", "p2dbm_cli", "run", "--inproc", "--time-limit", "2",
                              "--out", str(tmp_path / "o"), *extra], stdout=subprocess.PIPE, stderr=slave,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     os.close(slave)

@@ -8,9 +8,9 @@ import pytest
 
 from bridge.episode import EpisodeConfig, run_episode
 from bridge.realtime import held_target
+from fixtures.scenes import make_episode
 from planner_service import planners
 from planner_service.wire import Target
-from tests.synthetic import make_episode
 
 
 def _at(scene, seq, x, y, yaw):

@@ -13,9 +13,9 @@ import pytest
 
 from bridge.episode import EpisodeConfig, run_episode
 from bridge.realtime import held_target, plan_time_at
+from fixtures.scenes import make_episode
 from planner_service import planners
 from planner_service.wire import Target
-from tests.synthetic import make_episode
 
 
 def _at(seq, x, y, yaw, speed):

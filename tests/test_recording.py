@@ -7,9 +7,9 @@ import sys
 
 from bridge.commands.replay import replay
 from bridge.recording import McapRecorder, read_recording
+from fixtures import ROOT
+from fixtures.scenes import synthetic_scene
 from planner_service import planners
-from tests.support import ROOT
-from tests.synthetic import synthetic_scene
 
 
 def _record(path, n=12):

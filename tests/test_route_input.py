@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
+from fixtures.scenes import make_episode
 from planner_service.commands.forecast_eval import route_distance_m
 from planner_service.model import checkpoint, route_frame
 from planner_service.model.features import featurize, to_tensors
-from tests.synthetic import make_episode
 from tests.test_model import TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -228,7 +228,7 @@ def test_the_p2dbm_planner_plans_with_a_route_frame_checkpoint(tmp_path):
     from planner_service import planners
     from planner_service.model.config import preset
     from planner_service.model.network import P2DBM
-    from tests.synthetic import synthetic_scene
+    from fixtures.scenes import synthetic_scene
 
     p = preset("cpu")
     cfg = dataclasses.replace(p.model, dim=32, heads=2, enc_layers=1, dec_layers=1, route_in_encoder=True,

@@ -12,18 +12,17 @@ import numpy as np
 import pytest
 import torch
 
+from fixtures.scenes import recorded_scenes
 from planner_service import planners
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import record_scenes  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
 def scenes():
-    sets = record_scenes.load()
+    sets = recorded_scenes()
     return sets["suite"] + sets["wide"]
 
 

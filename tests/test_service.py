@@ -7,10 +7,10 @@ import signal
 import numpy as np
 import pytest
 
+from fixtures.scenes import synthetic_scene
+from fixtures.services import (Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop,
+                               wait_until)
 from planner_service import transport, wire
-from tests.support import (Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop,
-                           wait_until)
-from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 

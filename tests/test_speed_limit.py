@@ -4,7 +4,7 @@ import pytest
 
 import bridge.sumo_world as sw
 from bridge.episode import EpisodeConfig, run_episode
-from tests.support import FixedTarget
+from fixtures.services import FixedTarget
 
 
 def test_sanitize_keeps_last_valid_limit():

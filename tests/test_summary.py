@@ -11,8 +11,8 @@ import pytest
 
 from bridge.stats import EpisodeStats, box_gaps, box_ttc
 from bridge.summary import load_rows, rates_with_se, summarize, summary_markdown
+from fixtures import ROOT
 from planner_service.wire import empty_scene
-from tests.support import ROOT
 
 FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps", "min_gap_m",
           "conflict_ttc_s", "conflict_gap_m", "latency_ms_p50", "latency_ms_p99", "detail")

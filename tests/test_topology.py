@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pytest
 
+from fixtures import ROOT
+from fixtures.scenes import synthetic_scene
 from planner_service import transport, wire
-from tests.support import ROOT
-from tests.synthetic import synthetic_scene
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("libsumo")
@@ -67,7 +67,7 @@ def _env() -> dict:
 
 
 def _p2dbm(*args: str) -> list[str]:
-    return [sys.executable, "-m", "planner_service.cli", *args]
+    return [sys.executable, "-m", "p2dbm_cli", *args]
 
 
 @contextlib.contextmanager
@@ -238,7 +238,7 @@ def test_first_reply_of_a_run_has_its_own_timeout():
     """A planner still warming up: its first answer may take longer than --timeout-s (up to
     --first-timeout-s) without counting as a hang; later answers may not."""
     from bridge.client import Discovery, PlannerUnavailable, RemotePlanner
-    from tests.support import open_hub, serve
+    from fixtures.services import open_hub, serve
 
     port = transport.free_port()
     ns = f"t{port}"

@@ -9,13 +9,13 @@ import sys
 import pytest
 import torch
 
+from fixtures.scenes import make_episode, write_collection
+from planner_service.data.episodes import episode_samples
 from planner_service.model import checkpoint
 from planner_service.model.config import FeatureConfig
 from planner_service.model.features import to_tensors
 from planner_service.model.loss import loss, metric_sums
 from planner_service.model.network import P2DBM, decay_groups
-from planner_service.data.episodes import episode_samples
-from tests.synthetic import make_episode, write_collection
 from tests.test_model import tiny
 
 

@@ -7,13 +7,13 @@ whole batch's loss and gradient."""
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from fixtures.scenes import make_episode, recorded_scenes
 from planner_service.data.episodes import episode_samples
 from planner_service.model import attention
 from planner_service.model import checkpoint as ckpt
@@ -22,11 +22,8 @@ from planner_service.model.features import featurize, to_tensors
 from planner_service.model.network import P2DBM, Prediction
 from planner_service.planners.p2dbm import DEFAULT_CHECKPOINT
 from planner_service.train import batch_grads
-from tests.synthetic import make_episode
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import record_scenes  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 ROUTE_STORE = ROOT / "data" / "collect_route" / "samples-7cf67dae16"
@@ -51,7 +48,7 @@ def test_trimmed_batch_forward_equals_untrimmed_and_single_scene_on_recorded_sce
     a batch of scenes of different sizes padded to the featurizer's caps, the same batch
     trimmed (`to_tensors`), and every scene alone give the same outputs within 1e-5."""
     model = ckpt.load(DEFAULT_CHECKPOINT)[0]
-    rec = record_scenes.load()
+    rec = recorded_scenes()
     scenes = rec["suite"][:3] + rec["wide"][:2]
     raw = featurize(scenes, model.fc)
     with torch.inference_mode():

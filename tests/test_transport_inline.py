@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
+from fixtures.scenes import synthetic_scene
+from fixtures.services import echo_target, register_test_planners
 from planner_service import service as service_mod
 from planner_service import wire
-from tests.support import echo_target, register_test_planners
-from tests.synthetic import synthetic_scene
 
 
 class FakeQuery:

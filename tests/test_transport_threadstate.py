@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
+from fixtures.services import open_hub, wait_until
 from planner_service import transport
-from tests.support import open_hub, wait_until
 
 pytestmark = pytest.mark.integration
 

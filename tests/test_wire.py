@@ -7,9 +7,9 @@ import msgpack
 import numpy as np
 import pytest
 
+from fixtures.scenes import synthetic_scene
+from fixtures.services import malformed_requests
 from planner_service import wire
-from tests.support import malformed_requests
-from tests.synthetic import synthetic_scene
 
 
 def test_scene_round_trip_is_exact():

@@ -5,8 +5,8 @@ import pytest
 import sumo_scenarios
 from bridge.client import Discovery, RemotePlanner
 from bridge.episode import EpisodeConfig, run_episode
+from fixtures.services import open_hub, serve
 from planner_service import planners, transport
-from tests.support import open_hub, serve
 
 pytestmark = pytest.mark.integration
 KEYS = ("outcome", "detail", "ticks", "sim_time_s", "distance_m", "mean_speed_mps", "min_goal_distance_m")
