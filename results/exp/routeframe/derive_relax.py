@@ -7,7 +7,7 @@ import sys
 import torch
 
 src, dst = (sys.argv[1:3] if len(sys.argv) >= 3 else
-            ("planner_service/checkpoints/cpu_multimodal_routeframe.pt",
+            ("results/checkpoints/cpu_multimodal_routeframe.pt",
              "planner_service/checkpoints/cpu_multimodal_routeframe_relax.pt"))
 relax_s = float(sys.argv[3]) if len(sys.argv) > 3 else 1.5
 b = torch.load(src, weights_only=True)
