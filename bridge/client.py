@@ -310,7 +310,7 @@ class SpawnedPlanner:
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
         self.log = tempfile.NamedTemporaryFile("w+", prefix=f"p2dbm-serve-{planner}-", suffix=".log", delete=False)
-        cmd = [sys.executable, "-m", "planner_service.cli", "serve", "--planner", planner, "--namespace", namespace,
+        cmd = [sys.executable, "-m", "p2dbm_cli", "serve", "--planner", planner, "--namespace", namespace,
                "--connect", connect, *extra]
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, env=env)
 

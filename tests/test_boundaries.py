@@ -17,7 +17,7 @@ def imported_after(code: str) -> set[str]:
 
 def test_bridge_runs_a_heuristic_episode_path_without_torch():
     mods = imported_after(
-        "import bridge.cli, bridge.episode, bridge.client, bridge.collect, bridge.evaluate, bridge.render, "
+        "import p2dbm_cli, bridge.episode, bridge.client, bridge.collect, bridge.evaluate, bridge.render, "
         "bridge.scene_builder, bridge.commands.run\n"
         "from planner_service import planners; planners.names(); planners.make('autopilot')")
     assert "torch" not in mods
@@ -62,7 +62,7 @@ def test_planner_service_never_imports_bridge():
     offenders = static_imports("planner_service", {"bridge"})
     assert not offenders, offenders
     mods = imported_after(
-        "import planner_service.cli, planner_service.service, planner_service.transport, "
+        "import planner_service.errors, planner_service.arguments, planner_service.service, planner_service.transport, "
         "planner_service.commands.serve, planner_service.commands.dataset\n"
         "from planner_service import planners; planners.names()")
     assert not {m for m in mods if m.split(".")[0] == "bridge"}

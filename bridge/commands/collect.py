@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import sumo_scenarios  # noqa: PLC0415
-    from bridge.cli import UserError  # noqa: PLC0415
+    from planner_service.errors import UserError  # noqa: PLC0415
     from bridge.collect import MIN_TRAIN_SEED, collect  # noqa: PLC0415
     from planner_service import planners  # noqa: PLC0415
 
