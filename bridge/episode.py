@@ -24,7 +24,11 @@ from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from bridge.ego import EgoParams, EgoState, PIDStage, step_bicycle
+import sumo_scenarios
+from bridge import traffic
+from bridge.drivers import SUMO_PLANNER, PlannerDrives, SumoDrives
+from bridge.ego import EgoParams, EgoState
+from bridge.realtime import LatencyDrives, RealtimeDrives
 from bridge.roadmap import RoadMap, RoutePath, route_polyline
 from bridge.rules import OutcomeTracker, RuleConfig, collision_geometry, ego_hits, goal_distance
 from bridge.scene_builder import IdTable, RawState, build_scene
@@ -32,7 +36,6 @@ from bridge.sumo_world import SumoError, SumoWorld
 from planner_service.planners.base import PlannerUnavailable
 from planner_service.wire import OBS_RADIUS_M, Scene, Target, cols
 
-SUMO_PLANNER = "sumo"
 EXIT_PLANNER_UNAVAILABLE = 3
 """Exit code of `p2dbm run` when the episode ended with outcome planner_unavailable."""
 BOX = ("x_m", "y_m", "yaw_rad", "length_m", "width_m")
@@ -115,9 +118,6 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
     `scenario`: a `sumo_scenarios.Scenario`; loaded by name from `cfg.scenario` if None.
     Raises SumoError (clear message) if SUMO cannot start or the ego cannot be inserted.
     """
-    import sumo_scenarios  # noqa: PLC0415
-    from bridge import traffic  # noqa: PLC0415
-
     scen = scenario if scenario is not None else sumo_scenarios.load(cfg.scenario)
     time_limit = float(cfg.time_limit_s or scen.time_limit_s)
     rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit)
@@ -131,17 +131,13 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
         route = route_polyline(scen.net_file, scen.ego_route, scen.ego_depart_lane, scen.ego_depart_pos_m, scen.goal_xy_m)
         world = SumoWorld(traffic.sumo_args(scen, route_file, cfg.seed))
         if planner is None:
-            driver: Any = _SumoDrives()
+            driver: Any = SumoDrives()
         elif cfg.realtime:
-            from bridge.realtime import RealtimeDrives  # noqa: PLC0415
-
             driver = RealtimeDrives(planner, cfg.planner, cfg.ego, cfg.dt_s, min(cfg.realtime_wait_s, 0.8 * cfg.dt_s))
         elif cfg.latency_ticks:
-            from bridge.realtime import LatencyDrives  # noqa: PLC0415
-
             driver = LatencyDrives(planner, cfg.planner, cfg.ego, cfg.latency_ticks)
         else:
-            driver = _PlannerDrives(planner, cfg.planner, cfg.ego)
+            driver = PlannerDrives(planner, cfg.planner, cfg.ego)
         try:
             result = _Episode(cfg, scen, rules, driver, hooks, world, roadmap, route).run()
         finally:
@@ -152,74 +148,10 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
     return result
 
 
-class _PlannerDrives:
-    """A planner drives: its Target goes through the PID stage and our bicycle model, and the
-    bridge places the ego in SUMO every tick."""
-
-    sumo_driven = False
-
-    def __init__(self, planner: Any, name: str, params: EgoParams):
-        self.planner, self.name, self.params = planner, name, params
-        self.pid = PIDStage(params)
-        self.state = EgoState(0.0, 0.0, 0.0, 0.0)
-
-    def start(self, world: SumoWorld, pose: EgoState, run_id: str, seed: int) -> dict:
-        """Place the ego, reset the planner; returns the planner's info for episode.json."""
-        self.state = pose
-        world.place_ego(pose.x_m, pose.y_m, pose.yaw_rad, 0.0, self.params.length_m)
-        self.planner.reset(run_id, seed)
-        info = getattr(self.planner, "info", None)
-        return info() if callable(info) else {"planner": self.name}
-
-    def pose(self, world: SumoWorld) -> EgoState:
-        return self.state
-
-    def plan(self, scene: Scene) -> Target | None:
-        return self.planner.plan(scene)
-
-    def act(self, world: SumoWorld, target: Target, dt_s: float) -> None:
-        accel, steer = self.pid.control(self.state, target.x_m, target.y_m, target.yaw_rad, target.speed_mps, dt_s,
-                                         has_plan=len(target.plan) > 0)
-        self.state = step_bicycle(self.state, accel, steer, dt_s, self.params)
-        world.place_ego(self.state.x_m, self.state.y_m, self.state.yaw_rad, self.state.speed_mps, self.params.length_m)
-
-    def left_world(self, world: SumoWorld) -> bool:
-        return False
-
-    def stats(self) -> dict[str, Any]:
-        stats = getattr(self.planner, "stats", None)
-        return stats() if callable(stats) else {}
-
-
-class _SumoDrives:
-    """The `sumo` planner: SUMO's own driver model (Krauss + LC2013) drives the ego."""
-
-    sumo_driven = True
-
-    def start(self, world: SumoWorld, pose: EgoState, run_id: str, seed: int) -> dict:
-        return {"planner": SUMO_PLANNER, "model": "SUMO Krauss + LC2013 (bridge-side)"}
-
-    def pose(self, world: SumoWorld) -> EgoState:
-        return EgoState(*world.ego_pose())
-
-    def plan(self, scene: Scene) -> Target | None:
-        return None
-
-    def act(self, world: SumoWorld, target: Target | None, dt_s: float) -> None:
-        pass
-
-    def left_world(self, world: SumoWorld) -> bool:
-        """SUMO removes its ego at the end of its route."""
-        return not world.ego_present()
-
-    def stats(self) -> dict[str, Any]:
-        return {}
-
-
 class _Episode:
     """One episode's state and its steps (observe, plan, act, judge); `run()` is the tick loop."""
 
-    def __init__(self, cfg: EpisodeConfig, scen: Any, rules: RuleConfig, driver: _PlannerDrives | _SumoDrives,
+    def __init__(self, cfg: EpisodeConfig, scen: Any, rules: RuleConfig, driver: PlannerDrives | SumoDrives,
                  hooks: Sequence[Any], world: SumoWorld, roadmap: RoadMap, route: RoutePath):
         self.cfg, self.scen, self.rules, self.driver, self.hooks = cfg, scen, rules, driver, hooks
         self.world, self.roadmap, self.route = world, roadmap, route

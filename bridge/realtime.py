@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from bridge.ego import EgoParams
-from bridge.episode import _PlannerDrives
+from bridge.drivers import PlannerDrives
 from planner_service.planners.base import PlannerUnavailable
 from planner_service.wire import Scene, Target
 
@@ -125,7 +125,7 @@ class _AgeStats:
                 "plan_age_s_max": float(ages.max())}
 
 
-class LatencyDrives(_AgeStats, _PlannerDrives):
+class LatencyDrives(_AgeStats, PlannerDrives):
     """Lockstep with an emulated planner latency of `latency_ticks` = d ticks (deterministic;
     EpisodeConfig.latency_ticks): what `RealtimeDrives` does with a planner that needs d ticks
     per answer, without the wall clock. The first scene's answer is applied at once (realtime
@@ -159,7 +159,7 @@ class LatencyDrives(_AgeStats, _PlannerDrives):
         return {**super().stats(), "latency": {"latency_ticks": self.latency_ticks, **self._age_stats()}}
 
 
-class RealtimeDrives(_AgeStats, _PlannerDrives):
+class RealtimeDrives(_AgeStats, PlannerDrives):
     """A planner drives at wall-clock pace (see the module docstring). The planner runs on one
     worker thread; `plan(scene)` is called once per tick by the episode and paces it."""
 

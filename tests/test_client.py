@@ -12,10 +12,16 @@ import pytest
 from bridge.client import Discovery, PlannerUnavailable, RemotePlanner, find_or_spawn
 from fixtures import ROOT
 from fixtures.scenes import synthetic_scene
-from fixtures.services import open_hub, serve
+from fixtures.services import open_hub, raised_within, serve, wait_until
 from planner_service import transport, wire
 
 pytestmark = pytest.mark.integration
+PATIENCE_S = 60.0
+"""How long a test waits for an event before it fails (generous: a loaded machine is slow, a
+broken behaviour never gets there); how fast each event comes is measured by
+benchmarks/bench_failover.py."""
+HANG_S = 600.0
+"""A hang timeout beyond PATIENCE_S: an event inside the patience was not the timeout's doing."""
 
 
 @pytest.fixture
@@ -41,18 +47,20 @@ def _scene(seq: int) -> wire.Scene:
     return synthetic_scene("run-1", seq=seq, vehicles=10, road=100)
 
 
-def test_killed_service_mid_episode_ends_within_two_seconds(hub):
+def test_killed_service_mid_episode_ends_on_its_lost_token(hub):
+    """SIGKILL during a request: the episode ends with PlannerUnavailable, and only the lost
+    liveliness token can have ended it (the hang timeout is HANG_S, beyond the test's patience)."""
     with serve(hub[1], hub[2], env={"ECHO_DELAY_S": "0.3"}) as proc:
-        p = _remote(hub, timeout_s=10.0)
+        p = _remote(hub, timeout_s=HANG_S)
         assert p.plan(_scene(0)).seq == 0
         threading.Timer(0.1, proc.kill).start()
-        t0 = time.monotonic()
-        with pytest.raises(PlannerUnavailable, match="no alive planner 'echo'"):
+
+        def episode() -> None:
             for seq in range(1, 100):
                 p.plan(_scene(seq))
-        # ended by the lost liveliness token (the message), long before the 10 s hang timeout;
-        # the figure itself is measured by benchmarks/bench_failover.py
-        assert time.monotonic() - t0 < 8.0
+
+        err = raised_within(episode, PATIENCE_S, "the killed service to be noticed")
+        assert isinstance(err, PlannerUnavailable) and "no alive planner 'echo'" in str(err), err
         p.close()
 
 
@@ -62,22 +70,17 @@ def test_hung_service_times_out(hub):
         p.plan(_scene(0))
         p.plan(_scene(1))
         t0 = time.monotonic()
-        with pytest.raises(PlannerUnavailable, match="unresponsive"):
-            p.plan(_scene(2))
-        took = time.monotonic() - t0
-        assert took >= 0.45  # it waited out the 0.5 s timeout (load only adds to this)
-        assert took < 10 * 0.5  # and did not hang (generous: the figure is in benchmarks/bench_failover.py)
+        err = raised_within(lambda: p.plan(_scene(2)), PATIENCE_S, "the 0.5 s timeout to end the request")
+        assert isinstance(err, PlannerUnavailable) and "unresponsive" in str(err), err
+        assert time.monotonic() - t0 >= 0.45  # it waited out the timeout (a lower bound: load only lengthens it)
         p.close()
 
 
 def test_two_instances_fail_over_then_unavailable(hub):
     session, port, ns, discovery = hub
     with serve(port, ns, extra=("--instance", "a")) as a, serve(port, ns, extra=("--instance", "b")) as b:
-        assert discovery.wait_for("echo", 15.0)
-        t0 = time.monotonic()
-        while len(discovery.instances("echo")) < 2 and time.monotonic() - t0 < 15.0:
-            time.sleep(0.02)
-        p = _remote(hub, timeout_s=2.0)
+        wait_until(lambda: len(discovery.instances("echo")) == 2, PATIENCE_S, "both instances")
+        p = _remote(hub, timeout_s=HANG_S)
         assert p.plan(_scene(0)).seq == 0
         first = p.stats()["instances_used"][0]
         {"a": a, "b": b}[first].kill()
@@ -87,10 +90,8 @@ def test_two_instances_fail_over_then_unavailable(hub):
         s = p.stats()
         assert s["failovers"] == 1 and s["instances_used"] == [first, ({"a", "b"} - {first}).pop()]
         {"a": b, "b": a}[first].kill()
-        t0 = time.monotonic()
-        with pytest.raises(PlannerUnavailable):
-            p.plan(_scene(5))
-        assert time.monotonic() - t0 < 8.0  # generous: the figure is in benchmarks/bench_failover.py
+        err = raised_within(lambda: p.plan(_scene(5)), PATIENCE_S, "the last instance's death to be noticed")
+        assert isinstance(err, PlannerUnavailable) and "no alive planner 'echo'" in str(err), err
         p.close()
 
 
@@ -130,7 +131,7 @@ def test_planners_command_lists_a_served_planner_with_its_info(hub):
     session, port, ns, discovery = hub
     with serve(port, ns, name="ap1", extra=("--instance", "x1")):
         assert discovery.wait_for("ap1", 15.0)
-        out = subprocess.run([sys.executable, "-m", "bridge.cli", "planners", "--connect", f"tcp/127.0.0.1:{port}",
+        out = subprocess.run([sys.executable, "-m", "p2dbm_cli", "planners", "--connect", f"tcp/127.0.0.1:{port}",
                               "--namespace", ns, "--wait-s", "0.3"], capture_output=True, text=True, timeout=30,
                              cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
         assert out.returncode == 0, out.stderr

@@ -17,7 +17,7 @@ pytest.importorskip("libsumo")
 
 
 def _p2dbm(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "p2dbm_cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
 
 
@@ -61,7 +61,7 @@ def test_planner_killed_mid_episode_ends_planner_unavailable_exit_3(tmp_path):
     port = transport.free_port()
     ns = f"t{port}"
     log = tmp_path / "planned.txt"
-    cmd = [sys.executable, "-m", "bridge.cli", "run", "--scenario", "onramp_short", "--planner", "echo",
+    cmd = [sys.executable, "-m", "p2dbm_cli", "run", "--scenario", "onramp_short", "--planner", "echo",
            "--no-spawn", "--discover-s", "60", "--listen", f"tcp/127.0.0.1:{port}", "--namespace", ns,
            "--out", str(tmp_path / "x")]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,

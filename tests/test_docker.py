@@ -38,7 +38,7 @@ def _compose() -> dict:
 
 
 def _parse(command: list[str]) -> argparse.Namespace:
-    from bridge.cli import COMMANDS
+    from p2dbm_cli import COMMANDS
 
     name, rest = command[0], command[1:]
     parser = argparse.ArgumentParser(prog=f"p2dbm {name}", exit_on_error=False)

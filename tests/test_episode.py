@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def p2dbm(*args, timeout=120):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True, timeout=timeout,
+    return subprocess.run([sys.executable, "-m", "p2dbm_cli", *args], capture_output=True, text=True, timeout=timeout,
                           env=env, cwd=ROOT)
 
 

@@ -24,7 +24,7 @@ def _env(port: int) -> dict:
 
 
 def _p2dbm(*args: str, env: dict, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "p2dbm_cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=env)
 
 
@@ -40,7 +40,7 @@ def test_eval_over_zenoh_equals_inproc_and_uses_a_served_instance(tmp_path):
     inproc = _p2dbm("eval", "--planners", "autopilot,pdm", *grid, "--inproc", "--out", str(tmp_path / "inproc"), env=env)
     assert inproc.returncode == 0, inproc.stderr
     # an instance served under its own name (a "remote" planner joining the sweep), pdm spawned by eval
-    served = subprocess.Popen([sys.executable, "-m", "bridge.cli", "serve", "--planner", "autopilot", "--name", "ap_x",
+    served = subprocess.Popen([sys.executable, "-m", "p2dbm_cli", "serve", "--planner", "autopilot", "--name", "ap_x",
                                "--namespace", ns], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:

@@ -123,7 +123,7 @@ def test_search_chooses_the_same_ego_mode_as_the_naive_search(recorded):
 
 
 def test_bench_refuses_more_vehicles_than_recorded():
-    r = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", "planner", "--preset", "cpu", "--vehicles", "99"],
+    r = subprocess.run([sys.executable, "-m", "p2dbm_cli", "bench", "planner", "--preset", "cpu", "--vehicles", "99"],
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "--vehicles 99" in r.stderr

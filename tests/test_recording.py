@@ -57,9 +57,9 @@ def test_replay_cli_exit_codes(tmp_path):
     path = tmp_path / "run.mcap"
     _record(path, n=3)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    ok = subprocess.run([sys.executable, "-m", "bridge.cli", "replay", str(path), "--planner", "autopilot"],
+    ok = subprocess.run([sys.executable, "-m", "p2dbm_cli", "replay", str(path), "--planner", "autopilot"],
                         capture_output=True, text=True, env=env, timeout=60)
     assert ok.returncode == 0 and "0 differ" in ok.stdout, ok.stderr
-    missing = subprocess.run([sys.executable, "-m", "bridge.cli", "replay", str(tmp_path / "nope.mcap"),
+    missing = subprocess.run([sys.executable, "-m", "p2dbm_cli", "replay", str(tmp_path / "nope.mcap"),
                               "--planner", "autopilot"], capture_output=True, text=True, env=env, timeout=60)
     assert missing.returncode == 2 and "not found" in missing.stderr and "Traceback" not in missing.stderr

@@ -84,7 +84,7 @@ def test_load_rows_refuses_a_folder_without_results_and_skips_duplicates(tmp_pat
 
 
 def test_summarize_cli_bad_folder_is_one_line_exit_2(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "bridge.cli", "summarize", str(tmp_path / "missing")],
+    p = subprocess.run([sys.executable, "-m", "p2dbm_cli", "summarize", str(tmp_path / "missing")],
                        capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=60)
     assert p.returncode == 2 and "no results.csv" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
@@ -135,7 +135,7 @@ def test_eval_finished_only_writes_results_of_the_finished_episodes(tmp_path):
                               "detail": "", "sim_time_s": 3.0, "distance_m": 9.0, "mean_speed_mps": 3.0,
                               "stats": {"min_gap_m": 0.0, "conflict_ttc_s": 0.2, "conflict_gap_m": None},
                               "wall": {}}))
-    p = subprocess.run([sys.executable, "-m", "bridge.cli", "eval", "--planners", "autopilot", "--scenarios",
+    p = subprocess.run([sys.executable, "-m", "p2dbm_cli", "eval", "--planners", "autopilot", "--scenarios",
                         "onramp_yield", "--seeds", "0,1", "--inproc", "--finished-only", "--out", str(tmp_path)],
                        capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
     assert p.returncode == 0, p.stderr

@@ -101,7 +101,7 @@ def test_cli_train_eval_and_il_planner(tmp_path):
     data = write_collection(tmp_path / "c", range(0, 4), range(50, 52), n_scenes=12)
     out = tmp_path / "ck.pt"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", *a], capture_output=True, text=True, timeout=600, env=env)  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "p2dbm_cli", *a], capture_output=True, text=True, timeout=600, env=env)  # noqa: E731
     r = run("train", "--preset", "cpu", "--data", str(data), "--out", str(out), "--epochs", "1",
             "--max-samples", "20", "--batch-size", "8", "--threads", "1", "--no-progress", "--val-batches", "1")
     assert r.returncode == 0, r.stderr
@@ -173,7 +173,7 @@ def test_resumed_training_continues_the_same_curve(tmp_path, chunks, threads):
 def test_resume_cli_errors_are_one_line(tmp_path):
     data = write_collection(tmp_path / "c", range(0, 2), range(50, 51), n_scenes=8)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "bridge.cli", "train", *a], capture_output=True,  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "p2dbm_cli", "train", *a], capture_output=True,  # noqa: E731
                                     text=True, timeout=600, env=env)
     r = run("--resume", str(tmp_path / "nope.pt"))
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr

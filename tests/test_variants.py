@@ -77,7 +77,7 @@ def test_collect_with_variants_writes_variant_episodes(tmp_path):
     from planner_service.data.episodes import read_episode
 
     out = tmp_path / "c"
-    r = subprocess.run([sys.executable, "-m", "bridge.cli", "collect", "--planner", "autopilot,data_policy",
+    r = subprocess.run([sys.executable, "-m", "p2dbm_cli", "collect", "--planner", "autopilot,data_policy",
                         "--variants", "--scenarios", "roundabout_entry", "--seeds", "1000-", "--samples", "150",
                         "--val-samples", "1", "--workers", "2", "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
