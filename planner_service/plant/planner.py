@@ -39,7 +39,8 @@ class PlanTPlanner(Planner):
         with torch.no_grad():
             fut = self.model(to_tensors(featurize([scene], self.model.fc)))[0].double().numpy()  # [H, 4]
         v0 = scene.ego_speed_mps
-        plan = np.stack([fut[:, 0] * scale, fut[:, 1] * scale, fut[:, 2], v0 + fut[:, 3] * scale], 1)  # [H, 4] m, rad, m/s
+        # [H, 4]: x_m, y_m, yaw_rad, speed_mps in the ego frame
+        plan = np.stack([fut[:, 0] * scale, fut[:, 1] * scale, fut[:, 2], v0 + fut[:, 3] * scale], 1)
         x, y, yaw, speed = plan[0]
         return Target(scene.run_id, scene.seq, float(x), float(y), float(yaw), float(max(speed, 0.0)),
                       plan=plan.astype(np.float32), compute_ms=(time.perf_counter() - t0) * 1e3)

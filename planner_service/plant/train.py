@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from planner_service.data.episodes import DataError, manifest_hash
+from planner_service.data.episodes import DataError
 from planner_service.data.store import Store, ensure_store
 from planner_service.model.checkpoint import CheckpointError, git_commit
 from planner_service.model.config import FeatureConfig, from_dict
@@ -85,7 +85,8 @@ def open_store(data: Path, fc: FeatureConfig = PLANT_FEATURES, progress: bool = 
 
 
 def _write_curve(rows: list[dict], out: Path) -> None:
-    import matplotlib
+    """OUT.csv (atomically) and OUT.png of the per-epoch rows."""
+    import matplotlib  # here, not at the top: only a training run draws (start-up time of the planner side)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -113,13 +114,45 @@ def _write_curve(rows: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def _stores(data: Path, fc: FeatureConfig, progress: bool) -> tuple[Path, Store, Store]:
+    sdir = open_store(data, fc, progress)
+    try:
+        return sdir, Store(sdir, "train"), Store(sdir, "val")
+    except KeyError as e:
+        raise DataError(f"sample store {sdir} has no {e} split: pass the collection directory instead") from None
+
+
+def _train_epoch(model: PlanT, opt, sched, store: Store, order: np.ndarray, batch_size: int, desc: str,
+                 progress: bool) -> float:
+    """One pass over `order` (sample indices) in batches; -> the mean training loss."""
+    model.train()
+    loss_sum, n = 0.0, 0
+    bar = tqdm(range(0, len(order), batch_size), desc=desc, disable=not progress, unit="batch")
+    for s in bar:
+        b = to_tensors(store.batch(order[s : s + batch_size]))
+        loss = ego_l1(model(b), b["fut"], b["fut_mask"])
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite PlanT loss ({desc})")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP)
+        opt.step()
+        sched.step()
+        loss_sum, n = loss_sum + float(loss.detach()), n + 1
+        bar.set_postfix(loss=f"{loss_sum / n:.4f}")
+    return loss_sum / max(n, 1)
+
+
 def train_plant(data: Path | str, out_ckpt: Path | str, epochs: int = 50, batch_size: int = 32, lr: float = 1e-4,
                 threads: int = 2, max_samples: int | None = None, resume: bool = False,
                 cfg: PlanTConfig = PlanTConfig(), fc: FeatureConfig = PLANT_FEATURES, seed: int = 0,
-                val_batches: int | None = None, progress: bool = True, command: str = "") -> dict[str, Any]:
-    """Train (or with resume=True continue the run saved in out_ckpt up to `epochs` in all);
-    `data`: a collection or a sample store directory. Writes out_ckpt after every epoch,
-    OUT.csv and OUT.png. Returns the checkpoint's meta."""
+                val_batches: int | None = None, progress: bool = True, command: str = "",
+                stop_after_epochs: int | None = None) -> dict[str, Any]:
+    """Train (or with resume=True continue the run saved in out_ckpt up to `epochs` in all:
+    the cosine schedule then spans the new total); `data`: a collection or a sample store
+    directory. Writes out_ckpt after every epoch, OUT.csv and OUT.png. `stop_after_epochs`
+    ends this call after that many epochs, as an interruption would (for tests). Returns
+    the checkpoint's meta."""
     if epochs < 1 or batch_size < 1 or lr <= 0:
         raise ValueError("epochs, batch_size and lr must be positive")
     if threads > 0:
@@ -132,11 +165,7 @@ def train_plant(data: Path | str, out_ckpt: Path | str, epochs: int = 50, batch_
             raise CheckpointError(f"checkpoint {out} holds no training state: it cannot be resumed")
         cfg, fc = from_dict(PlanTConfig, om["plant"]), from_dict(FeatureConfig, om["features"])
         batch_size, lr, seed, max_samples = om["batch_size"], om["lr"], om["seed"], om["max_samples"]
-    sdir = open_store(Path(data), fc, progress)
-    try:
-        tr, va = Store(sdir, "train"), Store(sdir, "val")
-    except KeyError as e:
-        raise DataError(f"sample store {sdir} has no {e} split: pass the collection directory instead") from None
+    sdir, tr, va = _stores(Path(data), fc, progress)
     fc = tr.features
     torch.manual_seed(seed)
     subset = np.random.default_rng(seed).permutation(len(tr))[:max_samples] if max_samples else np.arange(len(tr))
@@ -145,11 +174,12 @@ def train_plant(data: Path | str, out_ckpt: Path | str, epochs: int = 50, batch_
     per_epoch = math.ceil(len(subset) / batch_size)
     total = epochs * per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
-    meta: dict[str, Any] = {"command": command, "git_commit": git_commit(), "epochs": epochs, "batch_size": batch_size,
-                            "lr": lr, "seed": seed, "max_samples": max_samples, "params": sum(p.numel() for p in model.parameters()),
-                            "data": {"dir": str(data), "store": str(sdir), "manifest": tr.meta.get("manifest_sha256", ""),
-                                     "train_samples": len(subset), "val_samples": len(va)},
-                            "epochs_done": 0, "rows": []}
+    meta: dict[str, Any] = {
+        "command": command, "git_commit": git_commit(), "epochs": epochs, "batch_size": batch_size, "lr": lr,
+        "seed": seed, "max_samples": max_samples, "params": sum(p.numel() for p in model.parameters()),
+        "data": {"dir": str(data), "store": str(sdir), "manifest_sha256": tr.meta.get("manifest_sha256", ""),
+                 "train_samples": len(subset), "val_samples": len(va)},
+        "epochs_done": 0, "rows": []}
     if old is not None:
         if om["data"]["train_samples"] != len(subset):
             raise CheckpointError(f"checkpoint {out} was trained on {om['data']['train_samples']} samples of "
@@ -162,25 +192,11 @@ def train_plant(data: Path | str, out_ckpt: Path | str, epochs: int = 50, batch_
                     resumed=om.get("resumed", []) + [command])
     t0 = time.time() - (meta["rows"][-1]["wall_s"] if meta["rows"] else 0.0)
     todo = range(meta["epochs_done"] + 1, epochs + 1)
+    todo = todo[:stop_after_epochs] if stop_after_epochs is not None else todo
     for epoch in todo:
-        model.train()
         order = np.random.default_rng([seed, epoch]).permutation(subset)
-        loss_sum, n = 0.0, 0
-        bar = tqdm(range(0, len(order), batch_size), desc=f"PlanT epoch {epoch}/{epochs}", disable=not progress,
-                   unit="batch")
-        for s in bar:
-            b = to_tensors(tr.batch(order[s : s + batch_size]))
-            loss = ego_l1(model(b), b["fut"], b["fut_mask"])
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"non-finite PlanT loss at epoch {epoch}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP)
-            opt.step()
-            sched.step()
-            loss_sum, n = loss_sum + float(loss.detach()), n + 1
-            bar.set_postfix(loss=f"{loss_sum / n:.4f}")
-        row = {"epoch": epoch, "train_loss": loss_sum / max(n, 1), "lr": sched.get_last_lr()[0],
+        loss = _train_epoch(model, opt, sched, tr, order, batch_size, f"PlanT epoch {epoch}/{epochs}", progress)
+        row = {"epoch": epoch, "train_loss": loss, "lr": sched.get_last_lr()[0],
                **evaluate(model, va, batch_size, val_batches), "wall_s": time.time() - t0}
         meta["rows"].append(row)
         meta.update(epochs_done=epoch, final=row)
