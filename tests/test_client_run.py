@@ -62,8 +62,8 @@ def test_planner_killed_mid_episode_ends_planner_unavailable_exit_3(tmp_path):
     ns = f"t{port}"
     log = tmp_path / "planned.txt"
     cmd = [sys.executable, "-m", "p2dbm_cli", "run", "--scenario", "onramp_short", "--planner", "echo",
-           "--no-spawn", "--discover-s", "60", "--listen", f"tcp/127.0.0.1:{port}", "--namespace", ns,
-           "--out", str(tmp_path / "x")]
+           "--no-spawn", "--discover-s", "60", "--timeout-s", "600", "--listen", f"tcp/127.0.0.1:{port}",
+           "--namespace", ns, "--out", str(tmp_path / "x")]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
     try:
@@ -78,7 +78,7 @@ def test_planner_killed_mid_episode_ends_planner_unavailable_exit_3(tmp_path):
             run.kill()
     assert run.returncode == 3, err
     result = json.loads((tmp_path / "x" / "episode.json").read_text())
-    # ended by the lost liveliness token (this detail), not by the 10 s hang timeout ("unresponsive");
+    # ended by the lost liveliness token: the 600 s hang timeout is far beyond communicate's 60 s;
     # how fast ("within 2 s") is measured by benchmarks/bench_failover.py, not asserted on a loaded machine
     assert result["outcome"] == "planner_unavailable" and "no alive planner 'echo'" in result["detail"]
     assert "Traceback" not in err

@@ -1,6 +1,7 @@
 """`p2dbm run --realtime`: the held plan re-expressed between answers (pure), and a wall-clock
 episode with a planner slower than a tick (real SUMO)."""
 import math
+import threading
 import time
 
 import numpy as np
@@ -47,17 +48,34 @@ def test_held_plan_turns_with_the_ego():
     assert h.x_m == pytest.approx(0.0, abs=1e-6) and h.y_m == pytest.approx(-5.0, abs=1e-6)
 
 
-class _Slow:
-    """The autopilot, 0.25 s per answer (2.5 ticks)."""
+class _TicksBehind:
+    """The autopilot, answering LAG ticks after it was given a scene: once the episode has shown
+    the scene LAG ticks after the newest one it had seen (the first scene, which realtime waits
+    for, at once; the last tick releases all):
+    slower than the clock by construction, however fast or loaded the machine. Lockstep would
+    stall on it until PATIENCE_S (counted in `stalls`). Also the episode's hook (on_scene)."""
+
+    LAG, LAST, PATIENCE_S = 3, 29, 30.0
 
     def __init__(self):
         self.inner = planners.make("autopilot")
+        self.seen, self.stalls, self.first = -1, 0, True
+        self._cv = threading.Condition()
 
     def reset(self, run_id, seed):
         self.inner.reset(run_id, seed)
 
+    def on_scene(self, scene):
+        with self._cv:
+            self.seen = scene.seq
+            self._cv.notify_all()
+
     def plan(self, scene):
-        time.sleep(0.25)
+        if not self.first:
+            with self._cv:
+                tick = min(self.seen + self.LAG, self.LAST)
+                self.stalls += not self._cv.wait_for(lambda: self.seen >= tick, timeout=self.PATIENCE_S)
+        self.first = False
         return self.inner.plan(scene)
 
 
@@ -73,13 +91,16 @@ class _Clock:
 
 @pytest.mark.integration
 def test_realtime_episode_keeps_the_wall_clock_and_records_plan_ages():
-    clock = _Clock()
-    r = run_episode(EpisodeConfig("onramp_short", 0, "slow", time_limit_s=3.0, realtime=True), _Slow(), [clock])
+    """A planner LAG ticks behind: the episode goes on without it (it never stalls), at the wall
+    clock's pace, applying held plans LAG or more ticks old."""
+    slow, clock = _TicksBehind(), _Clock()
+    r = run_episode(EpisodeConfig("onramp_short", 0, "slow", time_limit_s=3.0, realtime=True), slow, [slow, clock])
     rt = r.wall.planner_stats["realtime"]
     assert r.ticks == 30 and rt["ticks"] == 30
-    ticks_s = clock.t[-1] - clock.t[1]  # from the tick after the first answer to the last: 28 ticks
-    assert 2.8 - 0.05 <= ticks_s < 28 * 0.25  # the wall clock's pace, far from lockstep's 0.25 s per tick
-    assert 6 <= rt["answers"] <= 15  # one answer per ~2.5 ticks (the newest scene each time)
+    assert slow.stalls == 0  # never waited for the planner's answer to its own scene
+    # the pace: one tick per 0.1 s of wall time at least (a lower bound: load only lengthens it)
+    assert clock.t[-1] - clock.t[1] >= 2.8 - 0.05
+    assert 6 <= rt["answers"] <= 15  # one answer per LAG ticks or a little more (the newest scene each time)
     assert rt["misses"] >= 30 - rt["answers"] - 1  # ticks without an answer for their own scene
     assert rt["plan_age_s_p50"] >= 0.1 and rt["plan_age_s_max"] >= 0.2
     assert r.config["episode"]["realtime"] is True
