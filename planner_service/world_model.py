@@ -30,24 +30,6 @@ class RewardConfig:
     speed: float = 1.0
     discount: float = 0.95
     lane_norm_m: float = 2.0  # reference: a fixed 2 m (0.5 x a 4 m lane)
-    progress: float = 0.0
-    """Ours (0 = the paper): weight of the progress along the route per step, as a fraction of
-    driving at the speed limit along it, so that a mode that leaves the route cannot win by
-    looking fast."""
-    margin_long_m: float = 0.0
-    margin_lat_m: float = 0.0
-    """Ours (0 = the paper): the ego's box grows by these margins (front and rear, each side)
-    in the rollouts' collision test, for the drivers that react to a cut-in later than the
-    learned model predicts (SUMO's drivers see the ego only once it is in their lane)."""
-    front_margin_m: float = 0.0
-    front_headway_s: float = 0.0
-    front_closing_s: float = 0.0
-    """Ours (0 = the paper): every other vehicle's box reaches this much farther ahead of it,
-    plus its speed x front_headway_s, plus front_closing_s x how much faster than the ego it
-    drives, in the rollouts' collision test. A rollout that cuts in
-    just ahead of a follower collides with that buffer: SUMO's drivers see the ego only once
-    it is in their lane and then brake with their own reaction time (or accelerate from a
-    crawl into the gap they saw), where the learned model has them keep their distance."""
     lane_gap: bool = False
     """Ours (off: the boxes alone): SUMO's own collision rule for our remote-controlled ego as
     well. SUMO places the ego on the lane under its front-bumper centre and counts a collision
@@ -58,11 +40,6 @@ class RewardConfig:
     bumper centre lies within half its lane's width of the vehicle's axis (the lane read at the
     road point nearest the vehicle at t = 0), the two headed within LANE_GAP_DEG of each other,
     and the ego's length behind that point overlaps the vehicle's length along its axis."""
-    lane_gap_off_junctions: bool = False
-    """With lane_gap: not where the vehicle (at t = 0) or the ego's front-bumper centre is on a
-    junction's road point. SUMO tests shapes there, and at a zipper node the two lanes converge
-    onto one: the rule would have the ego wait for the car that waits for it (onramp_then_drop
-    seeds 163, 168, 171, 176 stood still)."""
     ped_substeps: int = 5
     """Ours: pedestrian hits are tested at this many poses per step (see `pedestrian_hits`)."""
     veh_substeps: int = 1
@@ -81,16 +58,9 @@ class RewardConfig:
     the speed term's limit is the one of the road point nearest to the ego's rolled-out
     position. An ego on a 80 km/h ramp that leads into a 40 km/h zone then sees that driving
     on at 80 km/h into the zone scores worse, instead of being rewarded for it all horizon long."""
-    limit_heading_deg: float = 0.0
-    """With limit_from_road: only road points heading within this angle of the ego count (0 =
-    any point), so that in a junction the limit is the one of the ego's own movement and not of
-    a crossing lane's nearer point."""
-
     def __post_init__(self) -> None:
         if self.ped_substeps < 1 or self.veh_substeps < 1:
             raise ValueError("ped_substeps and veh_substeps must be >= 1")
-        if min(self.front_margin_m, self.front_headway_s, self.front_closing_s) < 0:
-            raise ValueError("front_margin_m, front_headway_s and front_closing_s must be >= 0")
         if not 0 < self.discount <= 1:
             raise ValueError("discount must be in (0, 1]")
 
@@ -163,16 +133,6 @@ def road_tensor(scene: Any) -> torch.Tensor:
     return torch.as_tensor(road[:, cols].astype("float32"))
 
 
-def _in_junction(xy_m: torch.Tensor, road: torch.Tensor, near: torch.Tensor | None = None) -> torch.Tensor:
-    """[N] the road point nearest each position xy_m [N, 2] (or the points `near` [N], where
-    already found) is a junction's (False for a road without the in_junction column or points)."""
-    if road.shape[0] == 0 or road.shape[1] < 6:
-        return torch.zeros(xy_m.shape[:-1], dtype=torch.bool, device=xy_m.device)
-    if near is None:
-        near = torch.cdist(xy_m, road[:, :2]).argmin(-1)
-    return road[near, 5] > 0.5
-
-
 def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor, scale: float,
                 cfg: RewardConfig, road: torch.Tensor | None = None,
                 lane_half_m: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
@@ -180,15 +140,12 @@ def step_reward(veh: torch.Tensor, vmask: torch.Tensor, route_xy_m: torch.Tensor
     collision, or off the road when `road` [R, >= 5] (`road_tensor`) is given), terms).
     lane_half_m [A]: every vehicle's half lane width, for cfg.lane_gap (`lane_half_widths`)."""
     m = veh[..., :6] * torch.tensor([scale, scale, 1.0, scale, scale, scale], device=veh.device)
-    collided = vehicle_hits(m, vmask, cfg, lane_half_m, road)
+    collided = vehicle_hits(m, vmask, cfg, lane_half_m)
     if road is not None:
         collided = collided | (offroad_m(m[:, 0, :2], road) > cfg.offroad_margin_m)
     v = m[:, 0, 3]
     if cfg.limit_from_road and road is not None and road.shape[0]:
         d = torch.cdist(m[:, 0, :2], road[:, :2])  # [B, R]
-        if cfg.limit_heading_deg:
-            off = torch.cos(road[None, :, 2] - m[:, :1, 2]) < math.cos(math.radians(cfg.limit_heading_deg))
-            d = d + off * 1e6  # a point of another heading only where none is aligned
         v_lim = road[d.argmin(-1), 4].clamp_min(1.0)
     else:
         v_lim = (veh[:, 0, 6] * scale).clamp_min(1.0)
@@ -202,22 +159,19 @@ LANE_GAP_DEG = 30.0
 """lane_gap: vehicles headed within this angle of the ego (a merge or a cut-in, not a crossing)."""
 
 
-def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float, off_junctions: bool = False) -> torch.Tensor:
+def lane_half_widths(veh: torch.Tensor, road: torch.Tensor, scale: float) -> torch.Tensor:
     """[A] half the lane width at the road point nearest each vehicle of veh [A, >= 2] (scaled
-    positions); road [R, >= 5] `road_tensor`; 1.75 m (a 3.5 m lane) without road points.
-    off_junctions: 0 for a vehicle whose nearest point is a junction's (no lane gap there)."""
+    positions); road [R, >= 5] `road_tensor`; 1.75 m (a 3.5 m lane) without road points."""
     if road.shape[0] == 0:
         return torch.full(veh.shape[:1], 1.75, device=veh.device)
     xy = veh[:, :2] * scale
     near = torch.cdist(xy, road[:, :2]).argmin(-1)
-    half = road[near, 3] / 2
-    return torch.where(_in_junction(xy, road, near), 0.0, half) if off_junctions else half
+    return road[near, 3] / 2
 
 
-def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor | None = None) -> torch.Tensor:
+def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor) -> torch.Tensor:
     """[B, A - 1] SUMO's lane-gap collision of the ego with each other vehicle (RewardConfig.
-    lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]; with road
-    [R, 6] (lane_gap_off_junctions) none while the ego's front-bumper centre is on a junction."""
+    lane_gap); m [B, A, >= 6] in metres, the ego first; lane_half_m [A] or [B, A]."""
     e, o = m[:, :1], m[:, 1:]
     front = torch.stack([e[:, 0, 0] + 0.5 * e[:, 0, 4] * torch.cos(e[:, 0, 2]),
                          e[:, 0, 1] + 0.5 * e[:, 0, 4] * torch.sin(e[:, 0, 2])], -1)  # [B, 2] the ego's front-bumper centre
@@ -227,40 +181,23 @@ def lane_gap_hits(m: torch.Tensor, lane_half_m: torch.Tensor, road: torch.Tensor
     half = lane_half_m[..., 1:]
     aligned = torch.cos(e[..., 2] - o[..., 2]) > math.cos(math.radians(LANE_GAP_DEG))
     overlap = (along > -0.5 * o[..., 4]) & (along - e[..., 4] < 0.5 * o[..., 4])
-    hit = aligned & (across.abs() < half) & overlap
-    if road is not None:
-        hit = hit & ~_in_junction(front, road)[:, None]
-    return hit
+    return aligned & (across.abs() < half) & overlap
 
 
 def vehicle_hits(m: torch.Tensor, vmask: torch.Tensor, cfg: RewardConfig,
-                 lane_half_m: torch.Tensor | None = None, road: torch.Tensor | None = None) -> torch.Tensor:
+                 lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
     """[B] the ego's box overlaps another valid vehicle's; m [B, A, >= 6] states in metres
-    (x, y, yaw, speed, length, width), the ego first; cfg's margins (ours) grow the boxes;
-    with cfg.lane_gap and lane_half_m [A] also SUMO's lane-gap rule (`lane_gap_hits`; road
-    [R, 6] `road_tensor` for lane_gap_off_junctions)."""
+    (x, y, yaw, speed, length, width), the ego first; with cfg.lane_gap and lane_half_m [A]
+    also SUMO's lane-gap rule (`lane_gap_hits`)."""
     boxes = torch.stack([m[..., 0], m[..., 1], m[..., 2], m[..., 4], m[..., 5]], -1)  # [B, A, 5]
-    ego = boxes[:, :1]
-    if cfg.margin_long_m or cfg.margin_lat_m:  # a safety margin around the ego (ours)
-        grow = torch.tensor([0.0, 0.0, 0.0, 2 * cfg.margin_long_m, 2 * cfg.margin_lat_m], device=m.device)
-        ego = ego + grow
-    others = boxes[:, 1:]
-    if cfg.front_margin_m or cfg.front_headway_s or cfg.front_closing_s:  # the others' boxes reach ahead (ours)
-        v_other = m[:, 1:, 3].clamp_min(0.0)  # [B, A-1]
-        ahead = (cfg.front_margin_m + cfg.front_headway_s * v_other
-                 + cfg.front_closing_s * (v_other - m[:, :1, 3]).clamp_min(0.0))  # metres
-        yaw = others[..., 2]
-        others = torch.stack([others[..., 0] + 0.5 * ahead * torch.cos(yaw), others[..., 1] + 0.5 * ahead * torch.sin(yaw),
-                              yaw, others[..., 3] + ahead, others[..., 4]], -1)
-    hit = boxes_overlap(ego, others)
+    hit = boxes_overlap(boxes[:, :1], boxes[:, 1:])
     if cfg.lane_gap and lane_half_m is not None:
-        hit = hit | lane_gap_hits(m, lane_half_m, road if cfg.lane_gap_off_junctions else None)
+        hit = hit | lane_gap_hits(m, lane_half_m)
     return (hit & vmask[:, 1:]).any(-1)
 
 
 def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, scale: float,
-                         cfg: RewardConfig, lane_half_m: torch.Tensor | None = None,
-                         road: torch.Tensor | None = None) -> torch.Tensor:
+                         cfg: RewardConfig, lane_half_m: torch.Tensor | None = None) -> torch.Tensor:
     """[B] a vehicle hit at one of the cfg.veh_substeps - 1 poses strictly between the scaled
     states prev and veh [B, A, 7] (every vehicle moved linearly in position and by the shorter
     turn in heading; sizes kept); all False when veh_substeps is 1."""
@@ -275,7 +212,7 @@ def vehicle_hits_between(prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Ten
         m = a + f * (b - a)
         m[..., 2] = a[..., 2] + f * turn
         m[..., 4:6] = b[..., 4:6]
-        hit = hit | vehicle_hits(m, vmask, cfg, lane_half_m, road)
+        hit = hit | vehicle_hits(m, vmask, cfg, lane_half_m)
     return hit
 
 
@@ -292,20 +229,6 @@ def constant_velocity_step(veh: torch.Tensor, step_s: float) -> torch.Tensor:
     (speeds and distances in the same units: scaled speed x seconds = scaled distance)."""
     d = torch.zeros(*veh.shape[:-1], 4, dtype=veh.dtype, device=veh.device)
     d[..., 0] = veh[..., 3] * step_s
-    return d
-
-
-def constant_accel_step(veh: torch.Tensor, accel: torch.Tensor, step_s: float) -> torch.Tensor:
-    """Every vehicle straight ahead, keeping its acceleration accel [..., A] (scaled units per
-    second) for step_s seconds, its speed held within [0, max(its speed, its speed limit)]
-    (exact: once the speed reaches a bound it stays there) -> delta [B, A, 4]."""
-    v, a = veh[..., 3], accel.expand_as(veh[..., 3])
-    v1 = torch.minimum((v + a * step_s).clamp_min(0.0), torch.maximum(v, veh[..., 6]))
-    safe = torch.where(a == 0, torch.ones_like(a), a)
-    tc = torch.where(a == 0, torch.full_like(a, step_s), ((v1 - v) / safe).clamp(0.0, step_s))  # until the bound
-    d = torch.zeros(*veh.shape[:-1], 4, dtype=veh.dtype, device=veh.device)
-    d[..., 0] = v * tc + 0.5 * a * tc * tc + v1 * (step_s - tc)
-    d[..., 3] = v1 - v
     return d
 
 
@@ -333,21 +256,6 @@ def pedestrian_hits(ego: torch.Tensor, peds_m: torch.Tensor | None, t_s: float, 
     return hit
 
 
-def route_progress_m(ego_xy_m: torch.Tensor, route_xy_m: torch.Tensor) -> torch.Tensor:
-    """Arc length [B] of the ego's projection on the route polyline route_xy_m [Q, 2] (0 if Q < 2)."""
-    if route_xy_m.shape[0] < 2:
-        return torch.zeros(ego_xy_m.shape[0], device=ego_xy_m.device)
-    a, b = route_xy_m[:-1], route_xy_m[1:]
-    ab = b - a
-    L = ab.norm(dim=-1).clamp_min(1e-6)  # [Q-1]
-    s0 = torch.cat([torch.zeros(1, device=L.device), L.cumsum(0)[:-1]])
-    w = ego_xy_m[:, None] - a[None]  # [B, Q-1, 2]
-    u = ((w * ab).sum(-1) / (L * L)).clamp(0.0, 1.0)
-    foot = a + u[..., None] * ab
-    i = (ego_xy_m[:, None] - foot).norm(dim=-1).argmin(-1)  # [B]
-    return s0[i] + u.gather(1, i[:, None])[:, 0] * L[i]
-
-
 @dataclass
 class Judge:
     """The world model's verdict on rolled-out states of one planned scene: what stays fixed
@@ -373,9 +281,9 @@ class Judge:
         """-> (the step's reward without the collision term [B], collided [B]: a vehicle hit at
         the new state or between (veh_substeps), or off the road)."""
         if self.rc.lane_gap and self.lane_half_m is None:  # the vehicles keep their lanes' widths of t = 0
-            self.lane_half_m = lane_half_widths(prev[0], self.road, self.scale, self.rc.lane_gap_off_junctions)
+            self.lane_half_m = lane_half_widths(prev[0], self.road, self.scale)
         r, coll, _ = step_reward(veh, vmask, self.route_xy_m, self.scale, self.rc, self.road, self.lane_half_m)
-        return r, coll | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc, self.lane_half_m, self.road)
+        return r, coll | vehicle_hits_between(prev, veh, vmask, self.scale, self.rc, self.lane_half_m)
 
     def _peds(self, prev: torch.Tensor, veh: torch.Tensor, t: int) -> torch.Tensor:
         return pedestrian_hits(veh[:, 0], self.peds_m, (t + 1) * self.step_s, self.scale, prev[:, 0], self.step_s,
@@ -386,18 +294,7 @@ class Judge:
         from state prev to state veh (step t)."""
         return self._vehicles(prev, veh, vmask)[1] | self._peds(prev, veh, t)
 
-    def progress_m(self, veh: torch.Tensor) -> torch.Tensor:
-        return route_progress_m(veh[:, 0, :2] * self.scale, self.route_xy_m)
-
-    def reward(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, t: int,
-               progress_prev_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """-> (reward [B] without the collision term, collided [B], progress along the route [B]
-        (None unless rc.progress))."""
+    def reward(self, prev: torch.Tensor, veh: torch.Tensor, vmask: torch.Tensor, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> (reward [B] without the collision term, collided [B])."""
         r, coll = self._vehicles(prev, veh, vmask)
-        coll = coll | self._peds(prev, veh, t)
-        s = None
-        if self.rc.progress:
-            s = self.progress_m(veh)
-            v_lim = (veh[:, 0, 6] * self.scale).clamp_min(1.0)
-            r = r + self.rc.progress * ((s - progress_prev_m) / (v_lim * self.step_s)).clamp(-1.0, 1.0)
-        return r, coll, s
+        return r, coll | self._peds(prev, veh, t)

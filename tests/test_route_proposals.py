@@ -5,9 +5,8 @@ import numpy as np
 import pytest
 
 from planner_service import kinematics as kin
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, current_lane, leaves_lane, merge_lane,
-                                                      next_lane_toward, own_lane_route, route_proposals, smooth_route,
-                                                      stop_before, trace_lane, track_path)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane, own_lane_route,
+                                                      route_proposals, trace_lane, track_path)
 
 
 def two_lanes():
@@ -59,30 +58,16 @@ def test_tracked_proposals_are_drivable_where_the_route_jumps_sideways():
     assert np.allclose(a, b, atol=1e-6)
 
 
-def test_current_lane_is_traced_and_a_lane_change_is_seen():
+def test_the_ego_lane_is_traced_and_a_lane_change_is_seen():
     road = two_lanes()
-    lane = current_lane(road)
+    lane, _ = trace_lane(road)
     assert len(lane) > 10 and np.allclose(lane[:, 1], 0.0) and lane[-1, 0] >= 75.0
     ahead = np.arange(0.0, 100.0, 2.0)
     stay = np.stack([ahead, np.zeros_like(ahead)], 1)
     change = np.stack([ahead, np.clip((ahead - 10.0) / 20.0, 0, 1) * 3.5], 1)
     assert not leaves_lane(stay, lane, 40.0)
     assert leaves_lane(change, lane, 40.0)
-    assert len(current_lane(road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]))) == 0  # no lane under the ego
-
-
-def test_a_route_across_two_lanes_gets_the_lane_next_to_the_ego_on_its_side():
-    lane = current_lane(two_lanes())  # the ego's lane, y = 0
-    ahead = np.arange(0.0, 100.0, 2.0)
-    two_right = np.stack([ahead, -np.clip(ahead / 40.0, 0, 1) * 7.0], 1)  # crosses two lanes to the right
-    nxt = next_lane_toward(two_right, lane, 3.5, 40.0)
-    assert len(nxt) == len(lane) and np.allclose(nxt[:, 1], -3.5) and np.allclose(nxt[:, 0], lane[:, 0])
-    left = next_lane_toward(two_right * np.array([1.0, -1.0]), lane, 3.5, 40.0)
-    assert np.allclose(left[:, 1], 3.5)
-    stay = np.stack([ahead, np.full_like(ahead, 1.0)], 1)  # within half a lane: no lane change
-    assert len(next_lane_toward(stay, lane, 3.5, 40.0)) == 0
-    p = route_proposals(nxt, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))[0]
-    assert abs(p[0, 1]) < 1.0 and abs(p[-1, 1] + 3.5) < 1e-6  # a smooth change into that lane
+    assert len(trace_lane(road + np.array([0.0, 10.0, 0, 0, 0, 0, 0, 0]))[0]) == 0  # no lane under the ego
 
 
 def test_own_lane_route_is_the_traced_lane_where_the_route_leaves_it():
@@ -103,19 +88,6 @@ def test_own_lane_route_is_the_traced_lane_where_the_route_leaves_it():
     junction = road.copy()
     junction[junction[:, 0] > 50.0, 4] = 1.0  # the lane enters a junction 50 m ahead
     assert own_lane_route(change, junction, 20.0) is None
-
-
-def test_smoothing_spreads_a_lane_connection_jump_and_keeps_straights_and_wide_bends():
-    x = np.arange(0.0, 80.0, 2.0)
-    straight = np.stack([x, np.zeros_like(x)], 1)
-    assert np.allclose(smooth_route(straight, 5.0)[:, 1], 0.0, atol=1e-9)
-    jump = np.stack([x, np.where(x < 40.0, 0.0, 5.3)], 1)  # an on-ramp's lane end: 5.3 m sideways at once
-    d = np.diff(smooth_route(jump, 6.0), axis=0)
-    assert np.arctan2(d[:, 1], d[:, 0]).max() < 0.5  # not a 90 degree swerve
-    th = np.linspace(0.0, np.pi, 60)
-    bend = 20.0 * np.stack([np.cos(th), np.sin(th)], 1)
-    r = np.hypot(*smooth_route(bend, 3.0)[15:-15].T)
-    assert np.all(np.abs(r - 20.0) < 0.35)  # ~sigma^2 / 2R inwards
 
 
 def test_the_tracker_drives_like_the_bridge_ego():
@@ -157,24 +129,6 @@ def test_the_tracker_drives_like_the_bridge_ego():
     np.testing.assert_allclose(driven[:, 2], want_yaw, rtol=0, atol=1e-9)  # the ego's yaw is wrapped, here within +-pi
 
 
-def test_a_profile_capped_by_a_stop_point_stands_before_it():
-    route = np.stack([np.arange(0.0, 100.0, 2.0), np.zeros(50)], 1)
-    cfg = ProposalConfig((0.0, 2.0), (0.0,), stop_at_m=25.0, stop_decel_mps2=3.0)
-    hold, faster = route_proposals(route, 10.0, 13.9, 8, 0.5, cfg)
-    for p in (hold, faster):
-        assert p[-1, 3] == 0.0 and 20.0 < p[-1, 0] <= 25.1  # stands at the point (the last 0.7 m/s go at the 7 m/s^2 limit)
-        assert np.all(np.diff(p[:, 3]) <= 1e-9)  # braking only (the cap binds from 10 m/s at 25 m)
-    far = route_proposals(route, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,), stop_at_m=90.0))[0]
-    assert np.allclose(far[:, 3], 10.0)  # a stop point beyond the horizon's reach changes nothing
-
-
-def test_the_stop_cap_brakes_no_harder_than_the_ego_can():
-    v = np.full(40, 12.0)  # 12 m/s held, a stop point 5 m ahead: needs ~14 m/s^2, gets 7
-    capped = stop_before(v, 12.0, 5.0, 3.0)
-    assert np.all(np.diff(np.concatenate([[12.0], capped])) >= -7.0 * 0.1 - 1e-9)
-    assert capped[-1] == 0.0
-
-
 def test_the_lane_trace_reports_a_junction_ahead():
     road = two_lanes()
     lane, at_junction = trace_lane(road)
@@ -183,27 +137,6 @@ def test_the_lane_trace_reports_a_junction_ahead():
     road[(road[:, 0] > 30.0), 4] = 1.0  # the road is a junction from x = 30 m on
     lane, at_junction = trace_lane(road)
     assert at_junction and lane[-1, 0] < 30.0
-
-
-def test_where_the_lane_ends_and_the_route_jumps_the_merge_lane_is_the_lane_beside_it():
-    """An acceleration lane along y = 0 that ends at x = 40; the route follows it to the end,
-    jumps 3.5 m left within 4 m (as SUMO's lane connections at a lane end do) and goes on."""
-    rows = [(x, 0.0, 0.0, 3.5, 0.0, 1.0, 1.0, 13.9) for x in np.arange(-8.0, 41.0, 4.0)]
-    rows += [(x, 3.5, 0.0, 3.5, 0.0, 1.0, 1.0, 13.9) for x in np.arange(-8.0, 120.0, 4.0)]
-    road = np.asarray(rows)
-    lane, at_junction = trace_lane(road)
-    assert not at_junction and lane[-1, 0] == pytest.approx(40.0)
-    xs = np.arange(0.0, 100.0, 2.0)
-    route = np.stack([xs, np.clip((xs - 40.0) / 4.0, 0.0, 1.0) * 3.5], 1)
-    m = merge_lane(route, lane, 3.5, ahead_m=60.0)
-    assert len(m) and np.allclose(m[:, 1], 3.5, atol=1e-6)  # the lane beside, then the route in it
-    assert m[0, 0] == pytest.approx(0.0) and m[-1, 0] == pytest.approx(98.0)
-    p = route_proposals(m, 10.0, 13.9, 8, 0.5, ProposalConfig((0.0,), (0.0,)))
-    assert p[0, 0, 1] < 1.0 and p[0, -1, 1] == pytest.approx(3.5, abs=1e-3)  # reached while rolling, not jumped
-    assert merge_lane(route, lane, 3.5, ahead_m=30.0).size == 0  # the lane's end is beyond the horizon
-    assert merge_lane(np.stack([xs, np.zeros_like(xs)], 1), lane, 3.5, 60.0).size == 0  # the route goes straight on
-    long_lane, _ = trace_lane(two_lanes())
-    assert merge_lane(route, long_lane, 3.5, 60.0).size == 0  # the lane goes on
 
 
 def test_curve_speed_cap_slows_for_a_bend_and_not_for_a_lane_change_jump():
@@ -257,21 +190,6 @@ def test_a_follow_profile_merges_behind_a_moving_car_in_the_target_lane():
     assert np.all(p[:, 0] + 2.25 <= lead_rear + 1e-6)  # never past the car it merges behind
     free = route_proposals(route, 0.0, 13.9, 8, 0.5, ProposalConfig((3.0,), (0.0,), track=Tracker()))[0]
     assert free[-1, 0] + 2.25 > lead_rear[-1]  # where the constant acceleration runs into it
-
-
-def test_a_swept_follow_profile_merges_behind_the_car_ahead_in_the_lane_it_changes_to():
-    """The route is the lane 3.5 m to the right; a car 7.5 m ahead there at 8.5 m/s, one beside
-    and behind the ego. Its box at t = 0 is not on the path (which is still in the ego's lane
-    there): only swept over the horizon does it count, and the profile stays behind it."""
-    route = np.stack([np.arange(0.0, 100.0, 2.0), np.full(50, -3.5)], 1)
-    ahead = np.array([7.5, -3.5, 0.0, 8.5, 5.0, 1.8])
-    others = np.stack([ahead, np.array([-6.7, -3.5, 0.0, 8.4, 4.8, 1.8])])
-    rear = ahead[0] - 2.5 + 8.5 * 0.5 * np.arange(1, 9)
-    cfg = ProposalConfig((1.5,), (0.0,), follow_gap_m=2.0, track=Tracker())
-    flat = route_proposals(route, 8.9, 11.1, 8, 0.5, cfg, others)[0]
-    assert np.any(flat[:, 0] + 2.25 > rear)  # at t = 0 the path misses it, and the profile runs into it
-    swept = route_proposals(route, 8.9, 11.1, 8, 0.5, replace(cfg, follow_sweep_s=4.0), others)[0]
-    assert np.all(swept[:, 0] + 2.25 <= rear + 1e-6) and abs(swept[-1, 1] + 3.5) < 0.3
 
 
 def test_a_follow_headway_keeps_seconds_of_the_leaders_speed_behind_it():

@@ -51,35 +51,6 @@ def test_offroad_distance():
     assert out[0] < 0 and abs(out[1] - 1.25) < 1e-5 and abs(out[2] - 4.25) < 1e-5
 
 
-def test_the_front_buffer_catches_a_cut_in_ahead_of_a_follower_only():
-    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
-    scale = 50.0
-    veh = torch.zeros(2, 2, 7)
-    veh[:, :, 4], veh[:, :, 5], veh[:, :, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
-    veh[:, 1, 3] = 8.0 / scale  # the other drives at 8 m/s along +x
-    veh[0, 1, 0] = -5.5 / scale  # a follower: its front 1 m behind the ego's rear
-    veh[1, 1, 0] = 5.5 / scale  # a leader: its rear 1 m ahead of the ego's front
-    mask = torch.ones(2, 2, dtype=torch.bool)
-    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig())
-    assert coll.tolist() == [False, False]
-    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig(front_margin_m=0.5, front_headway_s=0.1))
-    assert coll.tolist() == [True, False]  # 0.5 + 0.8 m reach past the 1 m gap ahead of the follower only
-    _, coll, _ = step_reward(veh, mask, route, scale, RewardConfig(front_margin_m=0.5))
-    assert coll.tolist() == [False, False]
-
-
-def test_the_closing_buffer_grows_with_a_faster_follower():
-    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
-    scale = 50.0
-    veh = torch.zeros(2, 2, 7)
-    veh[:, :, 4], veh[:, :, 5], veh[:, :, 6] = 4.5 / scale, 1.8 / scale, 20.0 / scale
-    veh[:, 1, 0] = -9.5 / scale  # a follower whose front is 5 m behind the ego's rear
-    veh[:, 1, 3] = 10.0 / scale
-    veh[0, 0, 3], veh[1, 0, 3] = 3.0 / scale, 9.0 / scale  # a slow ego (closing at 7 m/s) / a matched one (1 m/s)
-    _, coll, _ = step_reward(veh, torch.ones(2, 2, dtype=torch.bool), route, scale, RewardConfig(front_closing_s=1.0))
-    assert coll.tolist() == [True, False]
-
-
 def test_limit_from_road_reads_the_lane_the_rolled_out_ego_is_on():
     """A 20 m/s lane (x < 40 m) runs into a 10 m/s zone: an ego at 20 m/s in the zone is at
     the limit by the t = 0 attribute, and twice the limit by the road's."""
@@ -98,22 +69,6 @@ def test_limit_from_road_reads_the_lane_the_rolled_out_ego_is_on():
     assert torch.allclose(paper["speed"], torch.ones(2))
     assert torch.allclose(ours["speed"], torch.tensor([1.0, 0.0]))  # 1 - |20 - 10| / 10
     assert not coll.any() and (offroad_m(veh[:, 0, :2] * scale, road) < 0).all()  # the fifth column is not a width
-
-
-def test_limit_heading_deg_skips_a_crossing_lane_nearer_to_the_ego():
-    """In a junction a crossing lane's point (heading +y, 5 m/s) lies nearer to the ego than
-    its own lane's (heading +x, 12 m/s): with the heading test the ego's own limit counts."""
-    route = torch.tensor([[float(x), 0.0] for x in range(0, 40, 2)])
-    road = torch.tensor([[10.3, 0.0, math.pi / 2, 3.5, 5.0], [8.0, 0.0, 0.0, 3.5, 12.0]])
-    scale = 50.0
-    veh = torch.zeros(1, 1, 7)
-    veh[:, 0, 4], veh[:, 0, 5], veh[:, 0, 6] = 4.5 / scale, 1.8 / scale, 12.0 / scale
-    veh[0, 0, 0], veh[0, 0, 3] = 10.0 / scale, 12.0 / scale
-    mask = torch.ones(1, 1, dtype=torch.bool)
-    _, _, any_heading = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True), road)
-    _, _, aligned = step_reward(veh, mask, route, scale, RewardConfig(limit_from_road=True, limit_heading_deg=45), road)
-    assert torch.allclose(any_heading["speed"], torch.tensor([1.0 - 7.0 / 5.0]))
-    assert torch.allclose(aligned["speed"], torch.ones(1))
 
 
 def test_lane_gap_counts_a_cut_in_as_sumo_does_and_a_crossing_car_not():
@@ -147,24 +102,3 @@ def test_lane_gap_counts_a_cut_in_as_sumo_does_and_a_crossing_car_not():
         judge = Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(lane_gap=True, offroad_margin_m=99.0))
         assert bool(judge.collided(start, end, vmask, 0)) == hit
         assert not Judge(torch.zeros(0, 2), road, None, s, 0.5, RewardConfig(offroad_margin_m=99.0)).collided(start, end, vmask, 0)
-
-
-def test_lane_gap_off_junctions_leaves_a_junction_to_the_boxes():
-    """At a zipper node the two lanes converge onto one and SUMO tests shapes, not lane gaps:
-    with lane_gap_off_junctions the cut-in above is no lane-gap hit where the ego's front (or,
-    at t = 0, the other car) is nearest a junction's road point, and still one elsewhere."""
-    from planner_service.world_model import lane_gap_hits, lane_half_widths
-
-    crash = torch.tensor([[[0.0, 0.0, 0.0, 7.3, 4.5, 1.8], [-2.98, 3.19, math.radians(-15.7), 0.5, 4.5, 1.8]]])
-    half = torch.tensor([1.75, 1.75])
-    lane = [[x, 0.0, 0.0, 3.5, 13.9, 0.0] for x in (-8.0, -4.0, 0.0)] + [[x, 3.5, 0.0, 3.5, 13.9, 0.0] for x in (-8.0, -4.0, 0.0)]
-    ahead_on_junction = torch.tensor(lane + [[4.0, 1.2, 0.2, 3.5, 13.9, 1.0]])  # nearest the ego's front (2.25, 0)
-    ahead_on_lane = ahead_on_junction.clone()
-    ahead_on_lane[-1, 5] = 0.0
-    assert lane_gap_hits(crash, half, ahead_on_lane).item() and lane_gap_hits(crash, half).item()
-    assert not lane_gap_hits(crash, half, ahead_on_junction).item()
-    s = 10.0
-    veh = torch.tensor([[0.0, 0.0, 0.0], [0.4, 0.12, 0.0]])  # the ego; a car at (4, 1.2) m, on the junction point
-    assert lane_half_widths(veh, ahead_on_junction, s, off_junctions=True).tolist() == [1.75, 0.0]
-    assert lane_half_widths(veh, ahead_on_junction, s).tolist() == [1.75, 1.75]
-    assert lane_gap_hits(crash[:, :1], half[:1], ahead_on_junction).shape == (1, 0)  # the ego alone

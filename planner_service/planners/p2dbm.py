@@ -14,7 +14,7 @@ Every replan is five steps, the five calls of `P2DBMPlanner.search`:
      replayed; `constant_velocity`); a learned ego mode moves like the others, a proposal
      replays its trajectory;
   4. score: discounted reward (collision, lane, speed; leaving the road counts as a
-     collision, ours; optional progress along the route, ours) on every new state;
+     collision, ours) on every new state;
   5. select: the candidate with the best mean return (optionally blended with its worst
      sample's, `worst_weight`, ours); its first waypoint is the Target.
 With `lane_modes` (ours), where the route leaves the ego's lane, steps 1-4 run a second time
@@ -37,17 +37,12 @@ import numpy as np
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path
-from planner_service.planners.neighbours import hold_neighbours
-from planner_service.planners.route_proposals import (ProposalConfig, Tracker, lane_leader, lane_width, leaves_lane,
-                                                      merge_lane, next_lane_toward, own_lane_route,
-                                                      route_proposals, smooth_route, trace_lane)
+from planner_service.planners.route_proposals import (ProposalConfig, Tracker, leaves_lane, own_lane_route,
+                                                      route_proposals, trace_lane)
 from planner_service.wire import Scene, Target
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"
 OTHERS = ("reactive", "open_loop", "constant_velocity")
-ACCEL_WINDOW_S = 0.5  # cv_accel: the others' acceleration is their change of speed over this much of the past
-KEEP_LANE_STOP_GAP_M = 5.0  # keep_lane_stop_mps2: where the lane-keeping proposals stand, before the junction
-KEEP_LANE_DEADLINE_M = 30.0  # keep_lane_deadline: the stretch before the junction over which the penalty grows
 
 
 @dataclass(frozen=True)
@@ -61,51 +56,14 @@ class P2DBMConfig:
     accels_mps2: tuple[float, ...] = ProposalConfig.accels_mps2
     lateral_offsets_m: tuple[float, ...] = ProposalConfig.lateral_offsets_m
     keep_lane_accels_mps2: tuple[float, ...] = ()  # where the route changes lanes: these profiles in the current lane
-    next_lane_accels_mps2: tuple[float, ...] = ()  # ... and in the lane beside it on the route's side (with keep_lane)
-    lane_end_accels_mps2: tuple[float, ...] = ()
-    """Ours (empty = off): where the ego's lane ends ahead and the route jumps from its end into
-    the lane beside it (route_proposals.merge_lane), these profiles along that lane, which they
-    reach within lateral_time_s: a merge before the lane runs out."""
-    keep_lane_stop_mps2: float = 0.0
-    """Ours (0 = off): where the current lane goes on through a junction ahead that the route
-    reaches in another lane (an exit missed if the ego stays), the lane-keeping proposals brake
-    at this rate to stand KEEP_LANE_STOP_GAP_M before that junction instead of driving
-    through it: waiting for a gap at the last point a lane change is possible is the only
-    way to stay on the route."""
-    keep_lane_deadline: float = 0.0
-    """Ours (0 = off): where the lane-keeping proposals' lane goes on through a junction ahead that
-    the route reaches in another lane, each of them loses this much of its value in proportion
-    to how much of the last KEEP_LANE_DEADLINE_M before that junction it has used up by the end
-    of the horizon (0 short of that stretch, the full weight at the junction): keeping the lane
-    at speed beside the car one needs to get behind scores best over 4 s and misses the exit
-    after them."""
     follow_accels_mps2: tuple[float, ...] = ()
     """Ours (empty = off): these profiles along the route as well, each kept behind the first
     vehicle the path runs into as if it kept its speed (ProposalConfig.follow_gap_m): merge
     into a gap and stop behind the car ahead of it, which no constant acceleration does."""
     follow_gap_m: float = 2.0  # ... how far behind that car's rear they stand
     follow_headway_s: float = 0.0  # ... plus this many seconds of that car's speed (ProposalConfig: a time headway)
-    follow_sweep_s: float = 0.0  # ... a car counts if the path runs into where it will be within this time (ProposalConfig)
-    follow_lanes: bool = False  # ... also along the lane-keeping and next-lane paths, where those run
-    follow_align: bool = False
-    """Ours (off): where the next-lane proposals run (next_lane_accels_mps2), also the lane-keeping
-    path with follow_align_accels_mps2, each kept behind the first car beside or ahead of the ego
-    in that next lane (ProposalConfig.follow_gap_m plus follow_headway_s of its speed behind it,
-    falling back where it is beside):
-    the slot a lane change into a slower, denser lane needs, lined up before the change."""
-    follow_align_accels_mps2: tuple[float, ...] = (0.0, 1.5)
     track_proposals: bool = False  # proposals as the ego would drive them (route_proposals.Tracker; ours)
     curve_lat_accel_mps2: float = 0.0  # proposals slow for bends to sqrt(this / curvature) (ProposalConfig; ours; 0 = off)
-    route_smoothing_s: float = 0.0  # proposals follow the route smoothed over sigma = this x speed (>= 1.5 m); 0 = raw (ours)
-    hold_neighbours: bool = False  # drivers beside the ego keep their speed until it is in their lane (ours; neighbours.py)
-    cv_samples: int = 0  # extra samples per candidate in which the others keep their speed and heading (ours)
-    cv_steps: int = 0  # ... for their first cv_steps steps only, then they react (a reaction time; 0 = all T steps)
-    cv_accel: bool = False
-    """Ours (off: the cv samples keep speed): in the cv_samples the others also keep the
-    acceleration measured over the last ACCEL_WINDOW_S of scenes the planner was sent (speed
-    within [0, max(speed, limit)]). The model sees one state per vehicle: it cannot tell a car
-    that starts from a queue from one that stops in it, and a car it has crawling beside the
-    ego was often pulling away."""
     prune_collided: bool = True  # collided rollouts leave the model's batch (exact)
     reselect_route: bool = True  # each rollout step re-selects the moved ego's route tokens (reference 4.2)
     rollout_chunk: int = 0
@@ -143,8 +101,8 @@ class P2DBMConfig:
     reward: Any = None  # RewardConfig; None = the paper's merge weights
 
     def __post_init__(self) -> None:
-        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1 or self.cv_samples < 0 or self.cv_steps < 0:
-            raise ValueError("samples, plan_steps and replan_every must be >= 1, cv_samples and cv_steps >= 0")
+        if self.samples < 1 or self.plan_steps < 1 or self.replan_every < 1:
+            raise ValueError("samples, plan_steps and replan_every must be >= 1")
         if self.others not in OTHERS:
             raise ValueError(f"others must be one of {', '.join(OTHERS)}, got {self.others!r}")
         if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0 or self.reach_margin_m < 0:
@@ -162,18 +120,14 @@ class P2DBMConfig:
         object.__setattr__(self, "accels_mps2", _floats(self.accels_mps2))
         object.__setattr__(self, "lateral_offsets_m", _floats(self.lateral_offsets_m))
         object.__setattr__(self, "keep_lane_accels_mps2", _floats(self.keep_lane_accels_mps2))
-        object.__setattr__(self, "next_lane_accels_mps2", _floats(self.next_lane_accels_mps2))
-        object.__setattr__(self, "lane_end_accels_mps2", _floats(self.lane_end_accels_mps2))
         object.__setattr__(self, "follow_accels_mps2", _floats(self.follow_accels_mps2))
-        object.__setattr__(self, "follow_align_accels_mps2", _floats(self.follow_align_accels_mps2))
-        if not (self.follow_gap_m >= 0 and self.follow_sweep_s >= 0 and self.follow_headway_s >= 0):
-            raise ValueError("follow_gap_m, follow_sweep_s and follow_headway_s must be >= 0")
+        if not (self.follow_gap_m >= 0 and self.follow_headway_s >= 0):
+            raise ValueError("follow_gap_m and follow_headway_s must be >= 0")
 
     @property
     def follow_settings(self) -> dict[str, float]:
-        """The follow profiles' ProposalConfig fields (follow_accels_mps2, follow_lanes, follow_align)."""
-        return {"follow_gap_m": self.follow_gap_m, "follow_sweep_s": self.follow_sweep_s,
-                "follow_headway_s": self.follow_headway_s}
+        """The follow profiles' ProposalConfig fields (follow_accels_mps2)."""
+        return {"follow_gap_m": self.follow_gap_m, "follow_headway_s": self.follow_headway_s}
 
     @property
     def proposal_config(self) -> ProposalConfig:
@@ -218,19 +172,13 @@ class Candidates:
     """Step 2. C ego candidates x N samples = B rollouts, candidate-major (b = c * N + n).
     z [B, A]: every vehicle's mode (the ego's: its learned mode, or 0 for a proposal);
     fixed [B, T, 4] (scaled ego frame) the proposal each rollout's ego replays, with
-    is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed);
-    cv [B]: the rollouts whose other vehicles keep their speed and heading instead (the last
-    cfg.cv_samples of every candidate's N samples: a check against drivers that do not react
-    as the model predicts); with accel [A], their acceleration as well."""
+    is_fixed [B]; plans [C, T, 4] every candidate's ego trajectory in metres (x, y, yaw, speed)."""
 
     z: Any
     fixed: Any
     is_fixed: Any
     plans: np.ndarray
     samples: int
-    cv: Any = None
-    offset: Any = None  # [C] added to every candidate's value (keep_lane_deadline); None = 0
-    accel: Any = None  # [A] every vehicle's measured acceleration (scaled units / s) for the cv samples (cv_accel)
 
 
 @dataclass
@@ -246,39 +194,6 @@ class SearchTrace:
     best: int
     rollouts_xy: np.ndarray
     rollouts_mask: np.ndarray
-
-
-class SpeedHistory:
-    """The other vehicles' speeds over the last ACCEL_WINDOW_S of scenes, by vehicle id (cv_accel)."""
-
-    def __init__(self) -> None:
-        self._t: list[float] = []
-        self._v: list[dict[int, float]] = []
-
-    def add(self, scene: Scene) -> None:
-        if self._t and scene.t_s <= self._t[-1]:  # a new episode, or a scene sent twice
-            self.__init__()
-        ids = scene.vehicle_ids[scene.vehicles_mask]
-        self._t.append(float(scene.t_s))
-        self._v.append(dict(zip(ids.tolist(), scene.vehicles[scene.vehicles_mask, 3].tolist())))
-        while self._t[0] < scene.t_s - ACCEL_WINDOW_S - 1e-6:
-            self._t.pop(0)
-            self._v.pop(0)
-
-    def accel(self, t_s: float, ids: np.ndarray) -> np.ndarray:
-        """-> [len(ids)] m/s^2: each vehicle's change of speed from the oldest kept scene in
-        which it was seen to the newest (0 for one seen once, or never)."""
-        out = np.zeros(len(ids))
-        if len(self._t) < 2 or abs(self._t[-1] - t_s) > 1e-6:
-            return out
-        now = self._v[-1]
-        for j, i in enumerate(ids.tolist()):
-            if i in now:
-                for t, v in zip(self._t[:-1], self._v[:-1]):
-                    if i in v:
-                        out[j] = (now[i] - v[i]) / (t_s - t)
-                        break
-        return out
 
 
 @dataclass
@@ -345,57 +260,19 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         plans.append(np.stack([ego[..., 0] * scale, ego[..., 1] * scale, ego[..., 2], v0 + ego[..., 3] * scale], -1))
         ego_modes += list(range(K))
     n_prop = 0
-    offset = None  # [proposals so far] keep_lane_deadline's value offsets
     if cfg.proposals:
         route = scene.route[scene.route_mask, :2]
         limit = float(scene.vehicles[0, 6])
-        path = smooth_route(route, max(1.5, cfg.route_smoothing_s * v0)) if cfg.route_smoothing_s else route
-        prop = [route_proposals(path, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
-        if cfg.follow_accels_mps2 or cfg.follow_align:
-            others, size = _others(scene)
+        prop = [route_proposals(route, v0, limit, L, step_s, cfg.proposal_config)]  # [P, L, 4] metres
         if cfg.follow_accels_mps2:  # merge into a gap, stop behind the car ahead
+            others, size = _others(scene)
             follow = replace(cfg.proposal_config, accels_mps2=cfg.follow_accels_mps2, **cfg.follow_settings)
-            prop.append(route_proposals(path, v0, limit, L, step_s, follow, others, size))
-        if cfg.keep_lane_accels_mps2 or cfg.lane_end_accels_mps2:  # the ego's lane, traced once for both
-            road = scene.road[scene.road_mask]
-            lane, at_junction = trace_lane(road)
-            ahead = max(v0 * T * step_s, 20.0)
+            prop.append(route_proposals(route, v0, limit, L, step_s, follow, others, size))
         if cfg.keep_lane_accels_mps2:  # the route changes lanes ahead: also hold the current lane
-            if leaves_lane(route, lane, ahead):
+            lane, _ = trace_lane(scene.road[scene.road_mask])
+            if leaves_lane(route, lane, max(v0 * T * step_s, 20.0)):
                 keep = replace(cfg.proposal_config, accels_mps2=cfg.keep_lane_accels_mps2, lateral_offsets_m=(0.0,))
-                length = float(np.sum(np.hypot(*np.diff(lane, axis=0).T)))
-                if cfg.keep_lane_stop_mps2 > 0 and at_junction:
-                    keep = replace(keep, stop_at_m=max(0.0, length - KEEP_LANE_STOP_GAP_M),
-                                   stop_decel_mps2=cfg.keep_lane_stop_mps2)
-                kept = route_proposals(lane, v0, limit, L, step_s, keep)
-                follow_lanes = cfg.follow_lanes and bool(cfg.follow_accels_mps2)
-                if follow_lanes:  # ... and stay behind the car ahead in it
-                    lane_follow = replace(keep, accels_mps2=cfg.follow_accels_mps2, **cfg.follow_settings)
-                    kept = np.concatenate([kept, route_proposals(lane, v0, limit, L, step_s, lane_follow, others, size)])
-                prop.append(kept)
-                if cfg.keep_lane_deadline and at_junction:
-                    offset = np.zeros(sum(len(q) for q in prop))
-                    travelled = np.hypot(*np.diff(np.concatenate([np.zeros((len(kept), 1, 2)), kept[:, :T, :2]], 1),
-                                                  axis=1).transpose(2, 0, 1)).sum(1)  # [keep] metres along the lane
-                    used = np.clip(1.0 - (length - travelled) / KEEP_LANE_DEADLINE_M, 0.0, 1.0)
-                    offset[-len(kept):] = -cfg.keep_lane_deadline * used
-                nxt = next_lane_toward(route, lane, lane_width(road, lane), ahead) if cfg.next_lane_accels_mps2 else ()
-                if len(nxt):  # the route crosses lanes: also one lane towards it
-                    prop.append(route_proposals(nxt, v0, limit, L, step_s, replace(keep, accels_mps2=cfg.next_lane_accels_mps2)))
-                    if follow_lanes:  # merge into the next lane behind the car there
-                        prop.append(route_proposals(nxt, v0, limit, L, step_s, lane_follow, others, size))
-                    if cfg.follow_align:  # hold the lane, fall in behind the car beside or ahead in the next
-                        slot = lane_leader(nxt, others, size, max(v0, limit) * L * step_s + 1.0, -size[0] / 2)
-                        if slot is not None:
-                            prop.append(route_proposals(lane, v0, limit, L, step_s, replace(
-                                keep, accels_mps2=cfg.follow_align_accels_mps2, **cfg.follow_settings),
-                                leader=slot))
-        if cfg.lane_end_accels_mps2:  # the lane ends ahead: also merge before its end
-            if len(lane) >= 2 and not at_junction:  # (at a junction the route turns; it does not merge)
-                merge = merge_lane(route, lane, lane_width(road, lane), ahead)
-                if len(merge):
-                    prop.append(route_proposals(merge, v0, limit, L, step_s, replace(
-                        cfg.proposal_config, accels_mps2=cfg.lane_end_accels_mps2, lateral_offsets_m=(0.0,))))
+                prop.append(route_proposals(lane, v0, limit, L, step_s, keep))
         prop = np.concatenate(prop)
         n_prop = len(prop)
         if cfg.learned_modes and L > H:  # learned plans end at the model's horizon: hold the last pose
@@ -403,21 +280,15 @@ def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: 
         plans.append(prop)
         ego_modes += [0] * n_prop
     C = len(ego_modes)
-    N = N + cfg.cv_samples
-    draws = torch.cat([draws, draws[:1].expand(cfg.cv_samples, -1)])  # a CV rollout's modes do not matter
     z = draws.repeat(C, 1)  # [B, A]
     z[:, 0] = torch.as_tensor(ego_modes).repeat_interleave(N)
-    cv = (torch.arange(N) >= N - cfg.cv_samples).repeat(C)
     is_fixed = torch.zeros(C, dtype=torch.bool)
     is_fixed[C - n_prop:] = True  # the proposals come last (empty slice without any)
     fixed = torch.zeros(C, T, 4)
     if n_prop:
         pt = torch.as_tensor(plans[-1], dtype=torch.float32)
         fixed[C - n_prop:] = torch.stack([pt[..., 0] / scale, pt[..., 1] / scale, pt[..., 2], pt[..., 3] / scale], -1)[:, :T]
-    if offset is not None:  # the proposals come last; later ones (next lane, lane end) get none
-        offset = np.concatenate([np.zeros(C - n_prop), offset, np.zeros(n_prop - len(offset))])
-    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N, cv,
-                      offset=offset)
+    return Candidates(z, fixed.repeat_interleave(N, 0), is_fixed.repeat_interleave(N), np.concatenate(plans), N)
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
@@ -429,7 +300,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     freeze_far)."""
     import torch
 
-    from planner_service.world_model import advance, constant_accel_step, constant_velocity_step, replay_step
+    from planner_service.world_model import advance, constant_velocity_step, replay_step
 
     f = fc.feats
     B, A = cand.z.shape
@@ -438,8 +309,6 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
     ai = torch.arange(A)[None].expand(B, A)
     future = fc.mean[ai, cand.z]  # [B, A, H, 4] every vehicle's t = 0 forecast of its mode
     alive = torch.ones(B, dtype=torch.bool)
-    cv = cand.cv if cand.cv is not None else torch.zeros(B, dtype=torch.bool)
-    replayed = cand.is_fixed & cv & (cfg.cv_steps == 0)  # nobody in these rollouts needs the model
     reacts = _reactive(f, fc, cand, cfg, model.fc.scale_m)  # [A] bool: these vehicles are decoded
     far = ~reacts
     frozen = None
@@ -455,7 +324,7 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
                 delta[:, far] = (replay_step(future[:, far, t - 1], future[:, far, t]) if t < future.shape[2]
                                  else constant_velocity_step(veh[:, far], step_s))
             ctx = fc.ctx if fc.rollout_ctx is None else _with_route(fc, veh[:, 0], model.fc)
-            run = alive & ~replayed
+            run = alive
             # the ego's own step is not decoded where every running rollout replays a proposal (exact:
             # `nxt` below overwrites it), nor are the vehicles that replay their forecast
             dec = reacts.clone()
@@ -473,12 +342,6 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
             delta = replay_step(future[:, :, t - 1], future[:, :, t])
         if others == "constant_velocity":
             delta = torch.cat([delta[:, :1], constant_velocity_step(veh[:, 1:], step_s)], 1)
-        elif cv.any() and (cfg.cv_steps == 0 or t < cfg.cv_steps):
-            delta = delta.clone()
-            delta[cv, 1:] = (constant_velocity_step(veh[cv, 1:], step_s) if cand.accel is None
-                             else constant_accel_step(veh[cv, 1:], cand.accel[1:], step_s))
-        if cfg.hold_neighbours:  # ours: no yielding to a cut-in before the ego is in their lane
-            delta = hold_neighbours(veh, delta, vmask, model.fc.scale_m, step_s)
         nxt = advance(veh, delta * vmask[..., None])
         nxt[cand.is_fixed, 0, :4] = cand.fixed[cand.is_fixed, t]
         prev, veh = veh, torch.where(alive[:, None, None], nxt, veh)
@@ -587,9 +450,8 @@ def score(start: Any, states: Any, vmask: Any, judge: Any) -> Any:
     T, B = states.shape[:2]
     ret = torch.zeros(B)
     done = torch.zeros(B, dtype=torch.bool)
-    s_prev = judge.progress_m(start) if rc.progress else None
     for t in range(T):
-        r, coll, s_prev = judge.reward(start if t == 0 else states[t - 1], states[t], vmask, t, s_prev)
+        r, coll = judge.reward(start if t == 0 else states[t - 1], states[t], vmask, t)
         new = coll & ~done
         ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
         done |= coll
@@ -617,7 +479,7 @@ class P2DBMPlanner(Planner):
         from planner_service.world_model import RewardConfig
 
         self.name = name
-        # options named like a reward weight (collision, lane, speed, progress, ...) set the reward
+        # options named like a reward weight (collision, lane, speed, ...) set the reward
         reward_keys = {f.name for f in fields(RewardConfig)}
         reward_kw = {k: overrides.pop(k) for k in list(overrides) if k in reward_keys}
         self.cfg = P2DBMConfig(**overrides)
@@ -632,13 +494,11 @@ class P2DBMPlanner(Planner):
         self._held: _Held | None = None
         self.last_search: SearchTrace | None = None
         self.step_s = self.model.fc.step_s
-        self._speeds = SpeedHistory()
 
     def reset(self, run_id: str, seed: int) -> None:
         self._gen = self._torch.Generator().manual_seed(int(seed))
         self._held = None
         self.last_search = None
-        self._speeds = SpeedHistory()
 
     def info(self) -> dict[str, Any]:
         cfg = asdict(self.cfg)
@@ -672,16 +532,13 @@ class P2DBMPlanner(Planner):
                     self._gen.set_state(gen_state)
                 fc = forecast(self.model, sc, reselect)  # 1.
                 cand = propose(fc, sc, c, scale, step_s, self._gen)  # 2.
-                if c.cv_accel and c.cv_samples:
-                    ids = fc.feats["veh_ids"][0].numpy()
-                    cand.accel = self._torch.as_tensor(self._speeds.accel(sc.t_s, ids) / scale, dtype=self._torch.float32)
                 states = simulate(self.model, fc, cand, steps, c.others, step_s,
                                   judge if c.prune_collided else None, c)  # 3.
                 B = cand.z.shape[0]
                 vmask = fc.feats["veh_mask"].expand(B, -1)
                 returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, judge)  # 4.
                 values = select(returns, cand.samples, c.worst_weight)[1]
-                runs.append((fc, cand, states, values if cand.offset is None else values + cand.offset.astype(values.dtype)))
+                runs.append((fc, cand, states, values))
             values = np.concatenate([r[3] for r in runs])
             plans = np.concatenate([r[1].plans for r in runs])
             best = int(np.argmax(values))  # 5.
@@ -705,8 +562,6 @@ class P2DBMPlanner(Planner):
     # ---- the MPC ----
     def plan(self, scene: Scene) -> Target:
         t0 = time.perf_counter()
-        if getattr(self.cfg, "cv_accel", False):  # (the cvae planner's config has no such switch)
-            self._speeds.add(scene)
         held = self._held
         if held is not None and scene.seq - held.seq < self.cfg.replan_every and scene.seq > held.seq:
             return self._follow(held, scene, t0)

@@ -35,11 +35,6 @@ class ProposalConfig:
     lateral_offsets_m: tuple[float, ...] = (0.0,)
     lateral_time_s: float = 3.0
     lateral_min_dist_m: float = 10.0
-    stop_at_m: float = math.inf
-    stop_decel_mps2: float = 3.0
-    """A profile that would travel farther than stop_at_m brakes at stop_decel_mps2 (harder,
-    down to the ego's 7 m/s^2, where it must) so as to stand there: the lane-keeping proposals
-    where the route leaves the lane at a junction ahead (ours)."""
     curve_lat_accel_mps2: float = 0.0
     """0 = off. Where the path bends, the speed stays within sqrt(this / curvature), reached
     in time by braking at curve_brake_mps2 (harder, down to the ego's limit, where it must).
@@ -57,7 +52,6 @@ class ProposalConfig:
     these can (the IDM proposals of PDM-Closed in spirit; ours)."""
     follow_decel_mps2: float = 3.0
     follow_headway_s: float = 0.0  # ... and this many seconds of its speed farther back (a time headway)
-    follow_sweep_s: float = 0.0  # path_leader's sweep_s: a car counts where its box will be within this time
     track: "Tracker | None" = None
     """None: a proposal is the geometric path itself. A Tracker: the path as the ego would
     drive it (a kinematic bicycle steered towards the path's point `lookahead_s` ahead, as the
@@ -73,8 +67,8 @@ class ProposalConfig:
         if not (math.isnan(self.follow_gap_m) or self.follow_gap_m >= 0) or self.follow_decel_mps2 <= 0 \
                 or not self.follow_headway_s >= 0:
             raise ValueError("follow_gap_m must be >= 0 (nan = off), follow_decel_mps2 positive, follow_headway_s >= 0")
-        if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0 or self.stop_decel_mps2 <= 0:
-            raise ValueError("lateral_time_s, lateral_min_dist_m and stop_decel_mps2 must be positive")
+        if self.lateral_time_s <= 0 or self.lateral_min_dist_m <= 0:
+            raise ValueError("lateral_time_s and lateral_min_dist_m must be positive")
 
     @property
     def count(self) -> int:
@@ -167,28 +161,6 @@ def _along(pts: np.ndarray, s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, n
     return xy, np.arctan2(d[:, 1], d[:, 0])
 
 
-def smooth_route(route_xy: np.ndarray, sigma_m: float, spacing_m: float = 1.0) -> np.ndarray:
-    """The route [Q, 2+] resampled every spacing_m of arc length and smoothed with a Gaussian
-    of sigma_m (metres of arc length) -> [Q', 2]; both ends are extended straight before
-    smoothing, so a straight route stays put. A route whose lanes connect with a jump (the
-    on-ramps' lane ends: 5.3 m sideways within 5 m, a 70 degree swerve) becomes a lane change
-    spread over about 4 sigma_m; a bend of radius R moves inwards by about sigma_m^2 / 2R."""
-    pts, s = _polyline(route_xy)
-    if sigma_m <= 0:
-        return pts
-    q = np.arange(0.0, s[-1] + 1e-9, spacing_m)
-    xy, _ = _along(pts, s, q)
-    pad = int(np.ceil(3 * sigma_m / spacing_m))
-    head = xy[0] - (xy[1] - xy[0]) / max(np.hypot(*(xy[1] - xy[0])), 1e-9) * spacing_m * np.arange(pad, 0, -1)[:, None] \
-        if len(xy) > 1 else np.repeat(xy[:1], pad, 0)
-    tail = xy[-1] + (xy[-1] - xy[-2]) / max(np.hypot(*(xy[-1] - xy[-2])), 1e-9) * spacing_m * np.arange(1, pad + 1)[:, None] \
-        if len(xy) > 1 else np.repeat(xy[-1:], pad, 0)
-    ext = np.concatenate([head, xy, tail])
-    k = np.exp(-0.5 * (np.arange(-pad, pad + 1) * spacing_m / sigma_m) ** 2)
-    k /= k.sum()
-    return np.stack([np.convolve(ext[:, 0], k, "valid"), np.convolve(ext[:, 1], k, "valid")], 1)
-
-
 def curve_speed_cap(pts: np.ndarray, s: np.ndarray, lat_accel_mps2: float, brake_mps2: float,
                     spacing_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """-> (arc lengths q [n] every spacing_m, the speed cap [n] m/s there): sqrt(lat_accel /
@@ -219,8 +191,7 @@ def _capped(v: np.ndarray, v0: float, s0: float, q_cap: np.ndarray, cap: np.ndar
 def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: float = 0.0) -> np.ndarray:
     """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0 at arc length start_m),
     each step at most limit(arc length reached, previous speed, the step's number from 1) but never
-    braking harder than hard_mps2, and never below 0 (the loop of stop_before, _capped and
-    follow_leader)."""
+    braking harder than hard_mps2, and never below 0 (the loop of _capped and follow_leader)."""
     out = np.empty_like(v)
     prev, pos = float(v0), float(start_m)
     for k in range(len(v)):
@@ -232,12 +203,11 @@ def _within(v: np.ndarray, v0: float, limit: Any, hard_mps2: float, start_m: flo
 
 def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: float, steps: int, step_s: float,
                     cfg: ProposalConfig = ProposalConfig(), others: np.ndarray | None = None,
-                    ego_size_m: tuple[float, float] = (4.5, 1.8), leader: tuple[float, float] | None = None) -> np.ndarray:
+                    ego_size_m: tuple[float, float] = (4.5, 1.8)) -> np.ndarray:
     """-> proposals [C, T, 4] (see the module docstring). Speeds stay in [0, speed_limit]
     (a proposal above the limit is never wanted: the speed reward penalises it). others
     [M, 6+] (x, y, yaw, speed, length, width; ego frame) and ego_size_m (length, width) are
-    read with cfg.follow_gap_m only; leader (metres from the ego to the point its front must
-    stay behind before follow_gap_m, that point's speed), if given, replaces path_leader's."""
+    read with cfg.follow_gap_m only."""
     pts, s = _polyline(route_xy)
     s0, d0 = _project(pts, s, np.zeros(2))
     v_max = max(float(speed_limit_mps), float(speed_mps), 1.0)
@@ -250,20 +220,15 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
     if cfg.curve_lat_accel_mps2 > 0:
         q_cap, cap = curve_speed_cap(pts, s, cfg.curve_lat_accel_mps2, cfg.curve_brake_mps2)
     c = 0
-    follow = not math.isnan(cfg.follow_gap_m) and (leader is not None or (others is not None and len(others) > 0))
+    follow = not math.isnan(cfg.follow_gap_m) and others is not None and len(others) > 0
     for offset in cfg.lateral_offsets_m:
         def offset_at(q: np.ndarray, offset: float = offset) -> np.ndarray:  # d0 -> offset over lat_dist (smoothstep)
             blend = np.clip((q - s0) / lat_dist, 0.0, 1.0)
             return offset + (d0 - offset) * (1.0 - blend * blend * (3.0 - 2.0 * blend))
-        if follow and leader is None:
-            reach = v_max * float(t_fine[-1]) + 1.0
-            found = path_leader(pts, s, s0, offset_at, reach, others, ego_size_m, sweep_s=cfg.follow_sweep_s)
-        elif follow:
-            found = leader
+        if follow:
+            found = path_leader(pts, s, s0, offset_at, v_max * float(t_fine[-1]) + 1.0, others, ego_size_m)
         for a in cfg.accels_mps2:
             v = np.clip(speed_mps + a * t_fine, 0.0, v_max)
-            if cfg.stop_at_m < math.inf:
-                v = stop_before(v, speed_mps, cfg.stop_at_m, cfg.stop_decel_mps2)
             if cfg.curve_lat_accel_mps2 > 0:
                 v = _capped(v, speed_mps, s0, q_cap, cap)
             if follow and found is not None:
@@ -290,21 +255,15 @@ def route_proposals(route_xy: np.ndarray, speed_mps: float, speed_limit_mps: flo
 
 
 def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach_m: float, others: np.ndarray,
-                ego_size_m: tuple[float, float], spacing_m: float = 0.5,
-                from_m: float | None = None, sweep_s: float = 0.0) -> tuple[float, float] | None:
+                ego_size_m: tuple[float, float], spacing_m: float = 0.5) -> tuple[float, float] | None:
     """The first vehicle the path runs into: the path (polyline pts, arc lengths s, the ego at
     arc s0; offset_at(q) its sideways offset, left +, at arc lengths q) sampled every spacing_m
     up to reach_m ahead, and every other vehicle (others [M, 6+], ego frame) whose box, grown by
-    the ego's half width and swept forwards by what it covers in sweep_s at its speed, covers
-    one of those samples more than from_m ahead of the ego's centre (None: its half length,
-    i.e. ahead of its front) -> (how far the ego's centre may travel before its front meets
-    that vehicle's rear: the sample nearest its rear minus s0 and the ego's half length, its
-    speed along the path there, >= 0), or None. With sweep_s, a car in the lane the path
-    merges into counts from where it is now (a vehicle whose rear is not ahead of the ego's
-    front does not)."""
+    the ego's half width, covers one of those samples ahead of the ego's front -> (how far the
+    ego's centre may travel before its front meets that vehicle's rear: the sample nearest its
+    rear minus s0 and the ego's half length, its speed along the path there, >= 0), or None."""
     ego_len, ego_wid = ego_size_m
-    start = ego_len / 2 if from_m is None else from_m
-    q = s0 + np.arange(start + spacing_m, reach_m + 1e-9, spacing_m)
+    q = s0 + np.arange(ego_len / 2 + spacing_m, reach_m + 1e-9, spacing_m)
     xy, yaw = _along(pts, s, q)
     xy = xy + np.stack([-np.sin(yaw), np.cos(yaw)], 1) * offset_at(q)[:, None]
     best: tuple[float, float] | None = None
@@ -312,31 +271,14 @@ def path_leader(pts: np.ndarray, s: np.ndarray, s0: float, offset_at: Any, reach
         c, sn = math.cos(o[2]), math.sin(o[2])
         dx, dy = xy[:, 0] - o[0], xy[:, 1] - o[1]
         lon, lat = c * dx + sn * dy, -sn * dx + c * dy
-        swept = max(0.0, float(o[3])) * sweep_s
-        inside = (lon >= -o[4] / 2) & (lon <= o[4] / 2 + swept) & (np.abs(lat) <= (o[5] + ego_wid) / 2)
+        inside = (lon >= -o[4] / 2) & (lon <= o[4] / 2) & (np.abs(lat) <= (o[5] + ego_wid) / 2)
         if not inside.any():
             continue
-        if swept > 0:  # where its rear is now, along the path
-            k = int(np.argmin(np.hypot(xy[:, 0] - (o[0] - c * o[4] / 2), xy[:, 1] - (o[1] - sn * o[4] / 2))))
-            if k == 0 and from_m is None:
-                continue  # beside or behind the ego's front
-        else:
-            k = int(np.argmax(inside))
+        k = int(np.argmax(inside))
         rear = float(q[k] - s0) - ego_len / 2
         if best is None or rear < best[0]:
             best = (rear, max(0.0, float(o[3]) * math.cos(float(o[2]) - float(yaw[k]))))
     return best
-
-
-def lane_leader(lane_xy: np.ndarray, others: np.ndarray, ego_size_m: tuple[float, float], reach_m: float,
-                from_m: float) -> tuple[float, float] | None:
-    """path_leader along the centreline lane_xy [n, 2] itself (no offset), from from_m ahead of
-    the ego's centre (negative: a car beside the ego counts): the slot behind it in that lane."""
-    if len(lane_xy) < 2 or others is None or len(others) == 0:
-        return None
-    pts, s = _polyline(lane_xy)
-    s0, _ = _project(pts, s, np.zeros(2))
-    return path_leader(pts, s, s0, lambda q: np.zeros_like(q), reach_m, others, ego_size_m, from_m=from_m)
 
 
 def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, decel_mps2: float,
@@ -353,24 +295,6 @@ def follow_leader(v: np.ndarray, v0: float, stop0_m: float, lead_mps: float, dec
         return max(0.0, lead_mps - math.sqrt(-2.0 * decel_mps2 * left))
 
     return _within(v, v0, cap, hard_mps2)
-
-
-def stop_before(v: np.ndarray, v0: float, stop_m: float, decel_mps2: float,
-                hard_mps2: float = kin.MAX_BRAKE_MPS2) -> np.ndarray:
-    """The speed profile v [F] (m/s at t = 0.1, 0.2, ... s, from v0) capped so that the ego
-    stands before it has travelled stop_m: at most sqrt(2 decel (stop_m - travelled)) (and
-    no step past the point), reached at up to hard_mps2 (the ego's braking limit) where the
-    cap falls faster than that (then it may stand beyond stop_m)."""
-    def cap(travelled: float, prev: float, step: int) -> float:
-        left = stop_m - travelled
-        return min(math.sqrt(max(0.0, 2.0 * decel_mps2 * left)), max(0.0, 2.0 * left / _FINE_DT_S - prev))  # no overshoot
-
-    return _within(v, v0, cap, hard_mps2)
-
-
-def current_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> np.ndarray:
-    """The centreline [n, 2] of the lane the ego is in (`trace_lane`'s, without how it ends)."""
-    return trace_lane(road, length_m, step_max_m)[0]
 
 
 def trace_lane(road: np.ndarray, length_m: float = 80.0, step_max_m: float = 6.0) -> tuple[np.ndarray, bool]:
@@ -422,60 +346,6 @@ def leaves_lane(route_xy: np.ndarray, lane_xy: np.ndarray, ahead_m: float, tol_m
     near = pts[s <= ahead_m]
     d = np.min(np.hypot(*(near[:, None] - np.asarray(route_xy)[None, :, :2]).transpose(2, 0, 1)), 1)
     return bool(d.max() > tol_m)
-
-
-def next_lane_toward(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
-    """The centreline [n, 2] of the lane beside the traced one on the side the route goes to
-    within `ahead_m` (the trace shifted sideways by one lane width), so that a route that
-    crosses two lanes can be driven one lane at a time; empty if the route stays within half a
-    lane of the traced lane there, or if the trace has fewer than 2 points."""
-    if len(lane_xy) < 2 or len(route_xy) < 2:
-        return np.zeros((0, 2))
-    pts, s = _polyline(lane_xy)
-    route = np.asarray(route_xy, np.float64)[:, :2]
-    near = route[np.hypot(route[:, 0], route[:, 1]) <= ahead_m]
-    if len(near) == 0:
-        return np.zeros((0, 2))
-    lat = np.array([_project(pts, s, q)[1] for q in near])
-    far = lat[np.argmax(np.abs(lat))]
-    if abs(far) < lane_width_m / 2:
-        return np.zeros((0, 2))
-    return _beside(pts, np.sign(far) * lane_width_m)
-
-
-def merge_lane(route_xy: np.ndarray, lane_xy: np.ndarray, lane_width_m: float, ahead_m: float) -> np.ndarray:
-    """Where the traced lane ends within `ahead_m` (an acceleration lane, a lane drop) and the
-    route goes on from its end with a sideways jump into the lane beside it: that lane's
-    centreline [n, 2] (the trace shifted by one lane width to the jump's side, then the route
-    past the trace's end), so that a proposal can merge into it before the lane runs out
-    instead of only at its end, where the route jumps (ours). Empty elsewhere: the lane goes
-    on, the route stays within half a lane of the trace, or the trace has fewer than 2 points."""
-    if len(lane_xy) < 2 or len(route_xy) < 2:
-        return np.zeros((0, 2))
-    pts, s = _polyline(lane_xy)
-    if s[-1] >= ahead_m:
-        return np.zeros((0, 2))
-    route = np.asarray(route_xy, np.float64)[:, :2]
-    end, heading = pts[-1], pts[-1] - pts[-2]
-    heading = heading / max(float(np.hypot(*heading)), 1e-9)
-    past = route[(route - end) @ heading > 0.5]  # the route beyond the lane's end
-    if len(past) == 0:
-        return np.zeros((0, 2))
-    lats = heading[0] * (past[:, 1] - end[1]) - heading[1] * (past[:, 0] - end[0])  # left +
-    lat = lats[np.argmax(np.abs(lats))]
-    if abs(lat) < lane_width_m / 2:
-        return np.zeros((0, 2))
-    past = past[np.argmax(np.abs(lats) >= abs(lat) - 0.5):]  # from where the route has crossed over
-    return np.concatenate([_beside(pts, np.sign(lat) * lane_width_m), past])
-
-
-def _beside(pts: np.ndarray, offset_m: float) -> np.ndarray:
-    """The polyline pts [n >= 2, 2] shifted sideways by offset_m (left +), each point along the
-    normal of the segment that starts there (the last along the last segment's)."""
-    seg = np.diff(pts, axis=0)
-    seg = np.concatenate([seg, seg[-1:]])
-    yaw = np.arctan2(seg[:, 1], seg[:, 0])
-    return pts + offset_m * np.stack([-np.sin(yaw), np.cos(yaw)], 1)
 
 
 OWN_LANE_TRACE_M = 90.0  # a lane traced this far "goes on" (the scene's road points reach 100 m)

@@ -15,7 +15,6 @@ row() { local out=$1 planner=$2; shift 2; [ -f "$OUT/$out/results.csv" ] && retu
   python -m bridge.cli eval --planners "$planner" "${common[@]}" --out "$OUT/$out" "$@"; }
 row autopilot autopilot
 row route_ff p2dbm_route "${kw[@]}"
-row route_ff_progress p2dbm_route "${kw[@]}" --planner-kw progress=1.0
 row route_ff_learned p2dbm_route "${kw[@]}" --planner-kw learned_modes=true
 row route_ff_lateral p2dbm_route "${kw[@]}" --planner-kw lateral_offsets_m=-3.2,0,3.2
 row p2dbm_ff p2dbm "${kw[@]}"
