@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from fixtures.scenes import synthetic_scene
-from fixtures.services import (Echo, echo_target, malformed_requests, open_hub, register_test_planners, serve, stop,
-                               wait_until)
+from fixtures.services import echo_target, malformed_requests, open_hub, serve, stop, wait_until
 from planner_service import transport, wire
 
 pytestmark = pytest.mark.integration
@@ -40,33 +39,55 @@ def _get(session, key, payload, encoding=wire.SCENE_ENCODING, timeout=2.0):
                             consolidation=zenoh.ConsolidationMode.NONE))
 
 
-def test_handle_without_network():
-    register_test_planners()
-    from planner_service.service import PlannerService
-
-    svc = PlannerService("echo", name="e1")
-    scene = synthetic_scene("run-a", seq=4)
-    ok, body = svc.handle(wire.encode_scene(scene))
-    assert ok and wire.decode_target(body).x_m == pytest.approx(1.04)
-    ok, body = svc.handle(wire.encode_scene(scene), encoding="application/json")
-    assert not ok and wire.decode_error(body).code == "bad_encoding"
-    crash = PlannerService("echo")
-    crash.kwargs = {"crash_at": 2}
-    ok, body = crash.handle(wire.encode_scene(synthetic_scene("r", seq=2)))
-    assert not ok and wire.decode_error(body).code == "planner_error"
-    ok, _ = crash.handle(wire.encode_scene(synthetic_scene("r", seq=3)))
-    assert ok  # and it keeps serving the same run
+def _plan(session, key, scene, encoding=wire.SCENE_ENCODING):
+    """(True, Target) or (False, ErrorReply): the one reply to a plan query."""
+    (r,) = _get(session, key, wire.encode_scene(scene), encoding=encoding)
+    if r.ok is not None:
+        assert str(r.ok.encoding) == wire.TARGET_ENCODING
+        return True, wire.decode_target(r.ok.payload.to_bytes())
+    assert str(r.err.encoding) == wire.ERROR_ENCODING
+    return False, wire.decode_error(r.err.payload.to_bytes())
 
 
-def test_one_planner_per_run_reset_with_the_seed():
-    register_test_planners()
-    from planner_service.service import PlannerService
+def test_a_scene_gets_its_target_a_bad_request_or_a_raising_planner_an_error_reply(hub):
+    """Real queries to a served echo planner that raises at seq 2: its target for a scene, a
+    `bad_encoding` error for scene bytes sent as JSON, a `planner_error` for the raise (and the
+    same run is answered again afterwards), the decoder's code for a wrong schema, a NaN, a
+    truncated payload."""
+    session, port, ns = hub
+    with serve(port, ns, name="e1", env={"ECHO_CRASH_AT": "2"}) as proc:
+        (inst,) = _discover(session, ns, "e1")
+        key = wire.plan_key(ns, "e1", inst)
+        ok, target = _plan(session, key, synthetic_scene("run-a", seq=4))
+        assert ok and (target.run_id, target.seq) == ("run-a", 4) and target.x_m == pytest.approx(1.04)
+        ok, err = _plan(session, key, synthetic_scene("run-a", seq=4), encoding="application/json")
+        assert not ok and err.code == "bad_encoding"
+        ok, err = _plan(session, key, synthetic_scene("r", seq=2))
+        assert not ok and err.code == "planner_error" and "crash requested" in err.message
+        ok, target = _plan(session, key, synthetic_scene("r", seq=3))
+        assert ok and target.seq == 3  # and it keeps serving the same run
+        bad = dict(malformed_requests(17, seed=0))  # one payload of each kind
+        for kind, code in (("wrong_schema", "bad_schema"), ("not_finite", "not_finite"), ("nan_scalar", "bad_field"),
+                           ("truncated", "bad_msgpack")):
+            (r,) = _get(session, key, bad[kind])
+            assert r.err is not None and wire.decode_error(r.err.payload.to_bytes()).code == code, kind
+        assert proc.poll() is None
 
-    svc = PlannerService("echo")
-    for run in ("a", "b", "a"):
-        assert svc.handle(wire.encode_scene(synthetic_scene(run, seq=1)))[0]
-    assert sorted(svc._runs) == ["a", "b"]
-    assert isinstance(svc._runs["a"].planner, Echo)
+
+def test_one_planner_per_run(hub):
+    """Runs a, b, a: two planners (the service's info counts its runs), every request answered."""
+    from bridge.client import query_info
+
+    session, port, ns = hub
+    with serve(port, ns, name="e2"):
+        (inst,) = _discover(session, ns, "e2")
+        key = wire.plan_key(ns, "e2", inst)
+        for run in ("a", "b", "a"):
+            ok, target = _plan(session, key, synthetic_scene(run, seq=1))
+            assert ok and target.run_id == run
+        info = query_info(session, ns, "e2", inst)
+        assert info["planner"] == "echo" and info["runs"] == 2
+        assert info["requests"] == 3 and info["errors"] == 0
 
 
 def test_fuzz_every_malformed_request_gets_an_error_reply_then_a_valid_scene_works(hub):
