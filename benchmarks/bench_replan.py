@@ -63,7 +63,7 @@ def scenes_for(vehicles: int) -> list:
     sets = recorded_scenes()
     pool = sets["suite"] if vehicles <= min(s.num_vehicles for s in sets["suite"]) else sets["wide"]
     if vehicles > min(s.num_vehicles for s in pool):
-        from planner_service.cli import UserError
+        from planner_service.errors import UserError
 
         raise UserError(f"--vehicles {vehicles} exceeds the recorded scenes "
                         f"({min(s.num_vehicles for s in pool)} vehicles); use at most that")
@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from planner_service import planners
-    from planner_service.cli import UserError
+    from planner_service.errors import UserError
     from planner_service.model.naive import NaiveModel
 
     if args.vehicles < 1 or args.threads < 1 or args.n < 1 or args.naive_n < 0:
@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-variants", dest="variants", action="store_false")
     ap.add_argument("--variant-scenes", type=int, default=0, help="the variants on the first N scenes (0 = all)")
     ap.add_argument("--json", action="store_true")
-    from planner_service.cli import UserError
+    from planner_service.errors import UserError
 
     try:
         return run(ap.parse_args(argv))

@@ -246,7 +246,7 @@ if __name__ == "__main__":
         from planner_service import planners
 
         planners.register("bench_echo")(_echo_factory)
-        from planner_service.cli import main as cli_main
+        from p2dbm_cli import main as cli_main
 
         sys.exit(cli_main(sys.argv[2:]))
     os.environ.setdefault("PYTHONPATH", str(ROOT))

@@ -135,7 +135,7 @@ def byo_scenario(net_file: Path | None, from_edge: str | None, to_edge: str | No
     """A Scenario for `net_file` (or the net of `sumocfg`) from `from_edge` to `to_edge`.
     ValueError / FileNotFoundError with a one-line reason for a missing file, unknown edges
     or a route with no path."""
-    import sumolib  # noqa: PLC0415
+    import sumolib  # lazy: sumolib (the sim extra; 0.2 s to import), only for --net/--sumocfg
 
     if sumocfg is not None:
         cfg_net, cfg_routes = read_sumocfg(sumocfg)

@@ -32,8 +32,10 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+import zenoh
 
-from planner_service import wire
+from planner_service import planners, transport, wire
+from planner_service.arguments import float_in
 from planner_service.planners.base import PlannerUnavailable, file_sha256
 
 
@@ -53,8 +55,6 @@ class Discovery:
             wire.alive_pattern(namespace), self._on_sample, history=True)
 
     def _on_sample(self, sample: Any) -> None:  # zenoh callback thread: Python state only
-        import zenoh
-
         key = wire.parse_alive_key(self.namespace, str(sample.key_expr))
         if key is None:
             return
@@ -90,10 +90,6 @@ class Discovery:
         means nobody is there, not "not connected yet". until_found: while nobody is found,
         probe and ask again until timeout_s (a survivor that is taking over a dead process's
         listening slot is unreachable for a moment: a listing then would show nobody)."""
-        import zenoh
-
-        from planner_service import transport
-
         deadline = time.monotonic() + timeout_s
         while True:
             transport.wait_connected(session, endpoints, max(0.0, deadline - time.monotonic()))
@@ -116,8 +112,6 @@ class Discovery:
 
 def query_info(session: Any, namespace: str, name: str, instance: str, timeout_s: float = 1.0) -> dict | None:
     """The JSON info of one instance, or None if it does not answer."""
-    import zenoh
-
     for r in session.get(wire.info_key(namespace, name, instance), timeout=timeout_s,
                          consolidation=zenoh.ConsolidationMode.NONE):
         if r.ok is not None:
@@ -182,8 +176,6 @@ class RemotePlanner:
         return self._current
 
     def _call(self, instance: str, payload: bytes, seq: int, run_id: str) -> wire.Target:
-        import zenoh
-
         timeout_s = self.timeout_s if instance in self._answered else self.first_timeout_s
         t0 = time.perf_counter()
         replies = self.session.get(
@@ -339,8 +331,6 @@ class SpawnedPlanner:
 
 def registered(name: str) -> bool:
     """`name` is a planner this installation can start with `p2dbm serve --planner NAME`."""
-    from planner_service import planners
-
     return name in planners.names()
 
 
@@ -362,8 +352,6 @@ def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str,
         raise PlannerUnavailable(f"no planner {name!r} alive in namespace {namespace!r} after {wait:g} s "
                                  f"(alive: {seen}); start one with `p2dbm serve --planner {name}` or drop --no-spawn")
     if not can_spawn:
-        from planner_service import planners
-
         raise PlannerUnavailable(f"no planner {name!r} alive in namespace {namespace!r} after {wait:g} s "
                                  f"(alive: {seen}), and {name!r} is not a planner this installation can start "
                                  f"({', '.join(planners.names())}); start it with "
@@ -411,8 +399,6 @@ class ClientConfig:
 
     @classmethod
     def from_args(cls, args: Any) -> "ClientConfig":
-        from planner_service import planners
-
         return cls(planner=args.planner, namespace=args.namespace, listen=tuple(args.listen),
                    connect=tuple(args.connect), realtime=args.realtime, deadline_s=args.deadline_ms / 1e3,
                    timeout_s=args.timeout_s, first_timeout_s=args.first_timeout_s, spawn=not args.no_spawn,
@@ -429,9 +415,6 @@ class ClientConfig:
 
 
 def add_run_arguments(p: Any) -> None:
-    from planner_service import transport
-    from planner_service.cli import float_in
-
     g = p.add_argument_group("planner over Zenoh (without --inproc)")
     g.add_argument("--realtime", action="store_true",
                    help="do not wait for a late planner: reuse the last target and count the miss")
@@ -456,8 +439,6 @@ class Link:
     `close` is bounded (transport.close_session)."""
 
     def __init__(self, cfg: ClientConfig):
-        from planner_service import transport
-
         try:
             self.session, self.endpoints = transport.open_session(cfg.listen, cfg.connect)
         except (ValueError, ConnectionError) as e:
@@ -466,8 +447,6 @@ class Link:
         self.discovery = Discovery(self.session, self.namespace)
 
     def close(self) -> None:
-        from planner_service import transport
-
         self.discovery.close()
         transport.close_session(self.session)
 

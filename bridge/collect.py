@@ -21,6 +21,14 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
+from tqdm import tqdm
+
+from bridge.episode import EpisodeConfig, SumoError, run_episode
+from planner_service import planners
+from planner_service.wire import encode_scene, encode_target
+from sumo_scenarios import variants
+
 SAVE_EVERY_TICKS = 5  # 0.5 s at dt = 0.1 s (reference: --save_rate 5 at 10 FPS)
 VAL_SEED_OFFSET = 900_000
 MIN_TRAIN_SEED = 1000
@@ -47,14 +55,10 @@ class _SceneSaver:
         self.targets: list[bytes] = []
 
     def on_scene(self, scene) -> None:
-        from planner_service.wire import encode_scene  # noqa: PLC0415
-
         if scene.seq % SAVE_EVERY_TICKS == 0:
             self.payloads.append(encode_scene(scene))
 
     def on_target(self, scene, target) -> None:
-        from planner_service.wire import encode_target  # noqa: PLC0415
-
         if scene.seq % SAVE_EVERY_TICKS == 0:
             self.targets.append(encode_target(target))
 
@@ -62,13 +66,6 @@ class _SceneSaver:
 def collect_job(job: CollectJob) -> tuple[str, int, str, str]:
     """Worker: run one episode, write its scenes file; returns (file name, scenes, outcome,
     why it could not run: SumoError's message, or "")."""
-    import msgpack  # noqa: PLC0415
-
-    from bridge.episode import EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
-    from planner_service import planners  # noqa: PLC0415
-
-    from sumo_scenarios import variants  # noqa: PLC0415
-
     saver = _SceneSaver()
     try:
         scen = variants.load(job.scenario, job.variant)
@@ -86,8 +83,6 @@ def collect_job(job: CollectJob) -> tuple[str, int, str, str]:
 
 
 def _write_stream(path: Path, payloads: list[bytes]) -> None:
-    import msgpack  # noqa: PLC0415
-
     tmp = path.with_suffix(path.suffix + ".tmp")
     with tmp.open("wb") as f:
         for p in payloads:
@@ -96,16 +91,12 @@ def _write_stream(path: Path, payloads: list[bytes]) -> None:
 
 
 def count_scenes(path: Path) -> int:
-    import msgpack  # noqa: PLC0415
-
     with path.open("rb") as f:
         return sum(1 for _ in msgpack.Unpacker(f, max_buffer_size=64 << 20))
 
 
 def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use_variants: bool = False,
           planner_kw: tuple = ()):
-    from sumo_scenarios import variants  # noqa: PLC0415
-
     drivers = planner.split(",")
     seed = first_seed
     while True:  # round-robin over scenarios so every scenario gets its share
@@ -119,8 +110,6 @@ def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use
 
 def collect_split(planner: str, scenarios: list[str], first_seed: int, samples: int, folder: Path, workers: int,
                   desc: str, use_variants: bool = False, planner_kw: tuple = ()) -> dict:
-    from tqdm import tqdm  # noqa: PLC0415
-
     folder.mkdir(parents=True, exist_ok=True)
     have = {p.name: count_scenes(p) for p in folder.glob("*.scenes")}
     total = sum(have.values())

@@ -21,6 +21,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+from tqdm import tqdm
+
+from bridge import client
+from bridge.ego import EgoParams
+from bridge.episode import SUMO_PLANNER, EpisodeConfig, SumoError, run_episode, write_episode
+from bridge.stats import EpisodeStats
+from bridge.summary import summarize
+from planner_service import planners
+
 CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps",
               "min_gap_m", "conflict_ttc_s", "conflict_gap_m", "latency_ms_p50", "latency_ms_p99", "detail")
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
@@ -64,10 +73,6 @@ class Job:
 def episode(job: Job) -> dict:
     """Run one job's episode and return its result (not written). In a fresh process (one
     libsumo simulation at a time): a spawned pool worker or a Ray worker."""
-    from bridge.ego import EgoParams  # noqa: PLC0415
-    from bridge.episode import SUMO_PLANNER, EpisodeConfig, SumoError, run_episode  # noqa: PLC0415
-    from bridge.stats import EpisodeStats  # noqa: PLC0415
-
     cfg = EpisodeConfig(scenario=job.scenario, seed=job.seed, planner=job.planner, time_limit_s=job.time_limit_s,
                         ego=EgoParams(accel_feedforward=job.feedforward))
     stats = EpisodeStats()
@@ -75,8 +80,6 @@ def episode(job: Job) -> dict:
         if job.planner == SUMO_PLANNER:
             result = _as_dict(run_episode(cfg, None, [stats]))
         elif job.zenoh is None:
-            from planner_service import planners  # noqa: PLC0415
-
             kw = dict(job.planner_kw, **({"checkpoint": job.checkpoint} if job.checkpoint else {}))
             result = _as_dict(run_episode(cfg, planners.make(job.planner, **kw), [stats]))
         else:
@@ -94,9 +97,6 @@ def _as_dict(result) -> dict:
 def _remote_episode(job: Job, cfg, stats) -> dict:
     """The episode against a served planner (alive by that name; never spawned here: the
     grid's parent process serves the planners, see `served_planners`)."""
-    from bridge import client  # noqa: PLC0415
-    from bridge.episode import run_episode  # noqa: PLC0415
-
     ccfg = client.ClientConfig(planner=job.planner, namespace=job.zenoh.namespace, connect=job.zenoh.connect,
                                spawn=False, discover_s=10.0, monitor=False, checkpoint=job.checkpoint,
                                timeout_s=job.zenoh.timeout_s, first_timeout_s=max(120.0, job.zenoh.timeout_s),
@@ -120,8 +120,6 @@ def _remote_episode(job: Job, cfg, stats) -> dict:
 
 def run_job(job: Job) -> dict:
     """Process-pool entry point: run the episode and write its episode.json."""
-    from bridge.episode import write_episode  # noqa: PLC0415
-
     result = episode(job)
     write_episode(result, job.path.parent)
     return result
@@ -133,8 +131,6 @@ def served_planners(names: list[str], zenoh: ZenohLink, checkpoint: str | None =
     """Make sure a planner of every name is alive over Zenoh for the grid: alive ones are used,
     registered ones that are not alive are started (`p2dbm serve`, stopped at the end).
     Yields the names it started. PlannerUnavailable (one line) if a name cannot be served."""
-    from bridge import client  # noqa: PLC0415
-
     link = None
     spawned: list = []
     started: list[str] = []
@@ -186,8 +182,6 @@ def run_grid(jobs: list[Job], workers: int, progress: bool = True, backend: str 
     if backend not in BACKENDS:
         raise ValueError(f"backend {backend!r}; valid: {', '.join(BACKENDS)}")
     todo = [j for j in jobs if not j.path.exists()]
-    from tqdm import tqdm  # noqa: PLC0415
-
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", unit="ep", disable=not progress,
                dynamic_ncols=True)
     tally: Counter[str] = Counter()
@@ -226,8 +220,7 @@ def run_grid(jobs: list[Job], workers: int, progress: bool = True, backend: str 
 def _run_ray(todo: list[Job], workers: int, address: str | None, finished) -> None:
     """One Ray task per episode; this process writes every episode.json as its result arrives
     (so workers on other machines need no shared folder)."""
-    import ray  # noqa: PLC0415
-    from bridge.episode import write_episode  # noqa: PLC0415
+    import ray  # lazy: ray is optional (the ray extra), only for --backend ray
 
     started = not ray.is_initialized()
     if started:
@@ -258,8 +251,6 @@ def error_result(job: Job, detail: str) -> dict:
 
 
 def _write_error(job: Job, detail: str) -> dict:
-    from bridge.episode import write_episode  # noqa: PLC0415
-
     result = error_result(job, detail)
     write_episode(result, job.path.parent)
     return result
@@ -267,8 +258,6 @@ def _write_error(job: Job, detail: str) -> dict:
 
 def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
     """results.csv (one row per episode), summary.md and summary.png (bridge.summary)."""
-    from bridge.summary import summarize  # noqa: PLC0415
-
     rows = sorted(results, key=lambda r: (r["planner"], r["scenario"], r["seed"]))
     csv_path = out_dir / "results.csv"
     with csv_path.open("w", newline="") as f:

@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import zenoh
+
 from planner_service import wire
 
 
@@ -18,8 +20,6 @@ class MonitorHook:
         self._pubs: dict[str, Any] = {}
 
     def _publisher(self, run_id: str, kind: str, encoding: str) -> Any:
-        import zenoh
-
         key = wire.sim_key(self.namespace, run_id, kind)
         if key not in self._pubs:
             self._pubs[key] = self.session.declare_publisher(

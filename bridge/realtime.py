@@ -48,7 +48,7 @@ def held_target(target: Target, planned: Scene, now: Scene, lookahead_s: float =
     decides between equally near points, e.g. of a plan that waits). The ego that follows a
     stale plan has driven the previous plan meanwhile, faster or slower than this one: the
     plan's point at elapsed + lookahead_s would then lie beside or behind it, and pure pursuit
-    towards it steers hard (what sent realtime episodes off the road; results/speed/realtime.md).
+    towards it steers hard (what sent realtime episodes off the road; docs/experiments/realtime-offroad.md).
     On the plan's schedule both are the same point. `from_progress=False` gives that old
     time-indexed point (for comparisons only). Without a plan, the waypoint is held: 0.5 s from
     the planned ego, and beyond it along its heading at its speed (it no longer stops at the

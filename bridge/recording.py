@@ -34,7 +34,7 @@ class McapRecorder:
     """Episode hook writing scenes and targets to an MCAP file (closed on on_end)."""
 
     def __init__(self, path: str | Path):
-        from mcap.writer import Writer
+        from mcap.writer import Writer  # lazy: mcap (the sim extra), only for --record
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -76,7 +76,7 @@ class McapRecorder:
 
 def read_recording(path: str | Path) -> Iterator[tuple[str, Any]]:
     """("scene", Scene) / ("target", Target) / ("outcome", dict) in recorded order."""
-    from mcap.reader import make_reader
+    from mcap.reader import make_reader  # lazy: mcap (the sim extra), only to read a recording
 
     with open(path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=False):

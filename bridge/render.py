@@ -144,7 +144,7 @@ class GifRecorder:
             self.draw(result)
 
     def draw(self, result: dict) -> Path:
-        from PIL import Image, ImageDraw  # noqa: PLC0415
+        from PIL import Image, ImageDraw  # lazy: pillow (the sim extra), only for --render
 
         size = int(2 * VIEW_M * PX_PER_M)
         rm = self.roadmap

@@ -106,7 +106,7 @@ class RoadMap:
 @functools.lru_cache(maxsize=16)
 def read_net(net_file: str):
     """The sumolib network (internal lanes included), read once per process and file."""
-    import sumolib  # noqa: PLC0415 (static geometry only; never libsumo here)
+    import sumolib  # lazy: sumolib (the sim extra; 0.2 s to import); static geometry only, never libsumo
 
     return sumolib.net.readNet(net_file, withInternal=True)
 

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from planner_service.geometry import boxes_overlap
 from planner_service.wire import Scene
 
 NEAR_M = 30.0  # road users farther than this (centre to centre) are not looked at
@@ -44,8 +45,6 @@ def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def box_gaps(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
     """Gap [N] in metres between box ego [5] and each of others [N, 5]; 0 where they overlap."""
-    from planner_service.geometry import boxes_overlap
-
     if len(others) == 0:
         return np.zeros(0)
     ce = _corners(ego[None])[0]  # [4, 2]

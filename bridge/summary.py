@@ -190,10 +190,10 @@ def bar_chart(rows: list[dict], path: Path, title: str = "") -> Path | None:
     """Grouped bars (outcome rates ± SE per planner; the paper's success / static / crash as
     black ticks where it has the planner). None if matplotlib is not installed."""
     try:
-        import matplotlib  # noqa: PLC0415
+        import matplotlib  # lazy: matplotlib is optional (the planner extra; 1 s to import), only for the chart
 
         matplotlib.use("Agg")
-        from matplotlib import pyplot as plt  # noqa: PLC0415
+        from matplotlib import pyplot as plt  # lazy: after matplotlib.use
     except ImportError:
         return None
     by_p: dict[str, list[dict]] = defaultdict(list)

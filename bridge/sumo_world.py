@@ -38,7 +38,7 @@ class VehicleState:
 
 
 def _libsumo():
-    import libsumo  # noqa: PLC0415 (imported on first use: nothing happens at import time)
+    import libsumo  # lazy: libsumo (the sim extra) loads SUMO; nothing happens at import time
 
     return libsumo
 

@@ -1,6 +1,6 @@
 """The planner service: hosts one registered planner behind a Zenoh queryable.
 
-Pipeline of one request (`PlannerService.handle`, pure, no Zenoh):
+Pipeline of one request (`_decode`, then `_answer`: pure, no Zenoh):
   1. check the Zenoh encoding names scene/1;
   2. decode and validate the Scene (wire.decode_scene);
   3. find the run's planner: one planner object per run_id, built via the registry and
@@ -32,6 +32,8 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from typing import Any
+
+import zenoh
 
 from planner_service import planners, transport, wire
 from planner_service.planners.base import file_sha256
@@ -109,23 +111,6 @@ class PlannerService:
             "requests": counts["requests"], "errors": counts["errors"], "answered_inline": counts["inline"],
         }
 
-    def handle(self, payload: bytes | None, encoding: str = wire.SCENE_ENCODING) -> tuple[bool, bytes]:
-        """(True, encoded Target) or (False, encoded error reply). Never raises."""
-        self._count("requests")
-        try:
-            ok, body = self._handle(payload, encoding)
-        except Exception as e:  # a bug here must still produce a reply
-            ok, body = False, wire.encode_error("planner_error", f"internal: {type(e).__name__}: {e}")
-        if not ok:
-            self._count("errors")
-        return ok, body
-
-    def _handle(self, payload: bytes | None, encoding: str) -> tuple[bool, bytes]:
-        scene = self._decode(payload, encoding)
-        if not isinstance(scene, wire.Scene):
-            return scene
-        return self._answer(scene, payload)  # type: ignore[arg-type]
-
     @staticmethod
     def _decode(payload: bytes | None, encoding: str) -> wire.Scene | tuple[bool, bytes]:
         """The request's Scene, or the error reply to send instead."""
@@ -200,8 +185,6 @@ class PlannerService:
 
     # ---- the Zenoh part ------------------------------------------------------------
     def start(self, session: Any) -> None:
-        import zenoh
-
         self._reply_key = zenoh.KeyExpr(self.plan_key)
         self._reply_encoding = zenoh.Encoding(wire.TARGET_ENCODING)
         self._scene_encoding = zenoh.Encoding(wire.SCENE_ENCODING)

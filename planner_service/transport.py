@@ -22,6 +22,7 @@ are started with subprocess only. Key expressions live in `planner_service.wire`
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import re
@@ -31,6 +32,11 @@ import threading
 import time
 from dataclasses import dataclass
 from typing import Any
+
+import zenoh
+
+from planner_service.errors import UserError
+from planner_service.wire import DEFAULT_NAMESPACE, check_namespace
 
 LOCAL_BASE_PORT = 7447
 LOCAL_PORT_ENV = "P2DBM_LOCAL_PORT"
@@ -113,8 +119,6 @@ def _listening(endpoint: str) -> bool:
 
 
 def make_config(ep: Endpoints, lease_ms: int = LEASE_MS) -> Any:
-    import zenoh
-
     conf = zenoh.Config()
     values: dict[str, Any] = {
         "mode": ep.mode,
@@ -140,8 +144,6 @@ def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | 
 
     Raises ConnectionError with a one-line reason if zenoh refuses (bad endpoint, port taken,
     router unreachable)."""
-    import zenoh
-
     listen, connect = tuple(listen), tuple(connect)
     if connect and not listen:
         candidates = [Endpoints("client", (), connect)]
@@ -176,7 +178,7 @@ def wait_connected(session: Any, ep: Endpoints, timeout_s: float = SETTLE_S) -> 
 
 def close_session(session: Any, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
     """Close, but never block for more than timeout_s (a hung peer can make zenoh's close wait
-    ~10 s and then raise). False if it did not finish: `planner_service.cli.main` then ends
+    ~10 s and then raise). False if it did not finish: `p2dbm_cli.main` then ends
     the process with os._exit once its result is written."""
     done = threading.Event()
 
@@ -203,7 +205,7 @@ def keep_thread_state() -> None:
     zenoh-python (pyo3) wraps every such call in PyGILState_Ensure/Release. On a thread with no
     thread state of its own, Ensure creates one and Release deletes it again, so each request
     built and tore down a thread state, and with it the 16 KB frame stack that CPython 3.11
-    maps for it: an mmap, a page fault and a munmap per request (results/speed/s10_transport:
+    maps for it: an mmap, a page fault and a munmap per request (results/speed/2026-12-17_transport:
     about one minor fault per request before, ~0.1 after; a munmap may also make the kernel
     interrupt the other CPU to flush its TLB, not measured). One more Ensure, never released,
     keeps the count above zero: Release then only lets go of the GIL, and the next callback on
@@ -214,8 +216,6 @@ def keep_thread_state() -> None:
     if getattr(_THREAD, "kept", False):
         return
     if sys.implementation.name == "cpython":
-        import ctypes
-
         ctypes.pythonapi.PyGILState_Ensure()  # the GIL is held here, so this returns at once
     _THREAD.kept = True
 
@@ -233,8 +233,6 @@ def _endpoint_arg(raw: str) -> str:
 
 
 def _namespace_arg(raw: str) -> str:
-    from planner_service.wire import check_namespace
-
     try:
         return check_namespace(raw)
     except ValueError as e:
@@ -244,8 +242,6 @@ def _namespace_arg(raw: str) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """--listen, --connect, --namespace: the same three flags on every networked command
     (checked by argparse, before any session opens)."""
-    from planner_service.wire import DEFAULT_NAMESPACE
-
     g = parser.add_argument_group("zenoh")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", type=_endpoint_arg,
                    help="listen here as a peer, e.g. tcp/127.0.0.1:7460 (default: a free local slot, "
@@ -259,8 +255,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def check_args(args: argparse.Namespace) -> None:
     """What argparse cannot check: the environment. UserError, before any session opens."""
-    from planner_service.cli import UserError
-
     if not (args.listen or args.connect):
         try:
             local_slots()
@@ -270,8 +264,6 @@ def check_args(args: argparse.Namespace) -> None:
 
 def session_from_args(args: argparse.Namespace) -> tuple[Any, Endpoints]:
     """open_session for parsed --listen/--connect/--namespace; UserError on bad values."""
-    from planner_service.cli import UserError
-
     check_args(args)
     try:
         return open_session(args.listen, args.connect)

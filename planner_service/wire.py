@@ -19,6 +19,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgpack
 import numpy as np
 
 SCENE_SCHEMA = "scene/1"
@@ -239,11 +240,11 @@ def _pack_fast(obj: Any, schema: str) -> bytes | None:
     names = _FIELD_NAMES.get(cls)
     if names is None:
         return None
-    packb = (_MSGPACK or _msgpack()).packb
+    packb = msgpack.packb
     head = _FAST_HEADS.get((cls, schema))
     if head is None:
         head = _FAST_HEADS[(cls, schema)] = (
-            (_MSGPACK or _msgpack()).Packer().pack_map_header(len(names) + 1) + _packb("schema") + _packb(schema))
+            msgpack.Packer().pack_map_header(len(names) + 1) + _packb("schema") + _packb(schema))
     d = obj.__dict__
     parts: list[Any] = [head]
     append = parts.append
@@ -377,21 +378,8 @@ def _materialize(checked: list[tuple[str, np.dtype, list[int], bytes, int]], kw:
     return bool(np.isfinite(np.frombuffer(buf, _F32, n_f32)).all()) if n_f32 else True
 
 
-_MSGPACK: Any = None
-
-
-def _msgpack() -> Any:
-    """The msgpack module, imported on first use (an import statement per message costs ~0.3 us)."""
-    global _MSGPACK
-    if _MSGPACK is None:
-        import msgpack
-
-        _MSGPACK = msgpack
-    return _MSGPACK
-
-
 def _packb(obj: Any) -> bytes:
-    return (_MSGPACK or _msgpack()).packb(obj, use_bin_type=True)
+    return msgpack.packb(obj, use_bin_type=True)
 
 
 def _unpack(data: bytes, schema: str) -> dict[str, Any]:
@@ -403,7 +391,7 @@ def _unpack(data: bytes, schema: str) -> dict[str, Any]:
     if not exact:
         data = bytes(data)
     try:
-        msg = (_MSGPACK or _msgpack()).unpackb(data, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
     except Exception as e:  # msgpack raises several unrelated types on garbage
         raise WireError("bad_msgpack", f"not valid msgpack ({type(e).__name__})") from None
     if not isinstance(msg, dict):
@@ -621,8 +609,6 @@ ERROR_CODES = (
 
 
 def encode_error(code: str, message: str, seq: int | None = None) -> bytes:
-    import msgpack
-
     msg: dict[str, Any] = {"schema": ERROR_SCHEMA, "code": code, "message": message[:1000]}
     if seq is not None:
         msg["seq"] = seq
@@ -641,7 +627,10 @@ def decode_error(data: bytes) -> WireError:
     return WireError(code, message)
 
 
-# ---- Zenoh key expressions and encodings (DESIGN.md "Zenoh layout") ----
+# ---- Zenoh key expressions and encodings ----
+# Under a namespace NS: NS/planner/NAME/INSTANCE/{plan,info} (queryables of a planner instance),
+# NS/alive/planner/NAME/INSTANCE (its liveliness token), NS/sim/RUN/{scene,target,outcome}
+# (what an episode publishes for monitoring).
 DEFAULT_NAMESPACE = "p2dbm"
 SCENE_ENCODING = "application/msgpack;" + SCENE_SCHEMA
 TARGET_ENCODING = "application/msgpack;" + TARGET_SCHEMA

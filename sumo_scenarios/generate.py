@@ -255,7 +255,7 @@ def write_plain(p: Plain, folder: Path, name: str) -> list[Path]:
 
 
 def sumo_home() -> str:
-    import sumo  # the eclipse-sumo wheel; imported only when generating
+    import sumo  # lazy: the eclipse-sumo wheel (the sim extra), only when generating
     return str(sumo.SUMO_HOME)
 
 

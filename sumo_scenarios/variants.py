@@ -52,13 +52,13 @@ def split_name(name: str) -> tuple[str, str]:
 
 @functools.lru_cache(maxsize=16)
 def _net(net_file: str):
-    import sumolib  # noqa: PLC0415 (static geometry only, never libsumo)
+    import sumolib  # lazy: sumolib (the sim extra; 0.2 s to import); static geometry only, never libsumo
 
     return sumolib.net.readNet(net_file)
 
 
 def _goal_xy(net_file, edge: str, pos_m: float) -> tuple[float, float]:
-    import sumolib  # noqa: PLC0415
+    import sumolib  # lazy: sumolib (the sim extra; 0.2 s to import)
 
     e = _net(str(net_file)).getEdge(edge)
     lane = [ln for ln in e.getLanes() if ln.allows("passenger")][0]

@@ -5,13 +5,14 @@ import argparse
 import importlib.util
 from pathlib import Path
 
+from planner_service.arguments import int_at_least
+from planner_service.errors import UserError
+
 BENCHES = {"transport": "bench_transport.py", "planner": "bench_planner.py"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bench", choices=sorted(BENCHES), help="which benchmark")
-    from planner_service.cli import int_at_least
-
     parser.add_argument("--n", type=int_at_least(1), default=None, help="timed calls per measurement (default: the benchmark's own)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--preset", choices=("cpu", "paper"), default=None,
@@ -21,8 +22,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service.cli import UserError
-
     path = Path(__file__).resolve().parents[2] / "benchmarks" / BENCHES[args.bench]
     if not path.is_file():
         raise UserError(f"{path} not found: benchmarks run from a source checkout")

@@ -9,7 +9,11 @@ import shlex
 import sys
 from pathlib import Path
 
-from planner_service.cli import int_at_least
+import sumo_scenarios
+from bridge.collect import MIN_TRAIN_SEED, collect
+from planner_service import planners
+from planner_service.arguments import int_at_least
+from planner_service.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,11 +32,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import sumo_scenarios  # noqa: PLC0415
-    from planner_service.errors import UserError  # noqa: PLC0415
-    from bridge.collect import MIN_TRAIN_SEED, collect  # noqa: PLC0415
-    from planner_service import planners  # noqa: PLC0415
-
     bad = [p for p in args.planner.split(",") if p not in planners.names()]
     if bad:
         raise UserError(f"unknown planner {bad[0]!r}; valid: {', '.join(planners.names())}")

@@ -8,14 +8,20 @@ Zenoh (default) or in the worker processes (--inproc); a process pool or Ray (--
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 from pathlib import Path
 
-from planner_service.cli import UserError, int_at_least
+import sumo_scenarios
+from bridge import client
+from bridge.episode import SUMO_PLANNER
+from bridge.evaluate import REMOTE_TIMEOUT_S, Job, ZenohLink, parse_seeds, run_grid, served_planners, write_results
+from planner_service import planners, transport
+from planner_service.arguments import int_at_least
+from planner_service.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from planner_service import transport  # noqa: PLC0415
-
     p.add_argument("--planners", default="autopilot",
                    help="comma-separated planner names: registered planners, or names of alive `p2dbm serve` instances")
     p.add_argument("--scenarios", default="all", help="comma-separated scenario names, or 'all'")
@@ -45,10 +51,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _jobs(args: argparse.Namespace, names: list[str], zenoh) -> list:
-    import sumo_scenarios  # noqa: PLC0415
-    from bridge.evaluate import Job, parse_seeds  # noqa: PLC0415
-    from planner_service import planners  # noqa: PLC0415
-
     try:
         scen = sumo_scenarios.select(args.scenarios)
         seeds = parse_seeds(args.seeds)
@@ -64,12 +66,6 @@ def _jobs(args: argparse.Namespace, names: list[str], zenoh) -> list:
 
 
 def main(args: argparse.Namespace) -> int:
-    import contextlib  # noqa: PLC0415
-
-    from bridge.episode import SUMO_PLANNER  # noqa: PLC0415
-    from bridge.evaluate import REMOTE_TIMEOUT_S, ZenohLink, run_grid, served_planners, write_results  # noqa: PLC0415
-    from planner_service import planners  # noqa: PLC0415
-
     names = [p.strip() for p in args.planners.split(",") if p.strip()]
     if not names:
         raise UserError("--planners: give at least one planner name")
@@ -82,14 +78,13 @@ def main(args: argparse.Namespace) -> int:
         raise UserError("--ray-address needs --backend ray")
     if args.backend == "ray":
         try:
-            import ray  # noqa: F401, PLC0415
+            import ray  # noqa: F401  (lazy: ray is optional, the ray extra; is it installed?)
         except ImportError:
             raise UserError("--backend ray needs Ray: pip install -e '.[ray]'") from None
     zenoh = None
     if not args.inproc:
         if args.listen:
             raise UserError("eval over Zenoh takes --connect ROUTER or the local default, not --listen")
-        from planner_service import transport  # noqa: PLC0415
 
         transport.check_args(args)
         timeout_s = REMOTE_TIMEOUT_S if args.timeout_s is None else args.timeout_s
@@ -101,8 +96,6 @@ def main(args: argparse.Namespace) -> int:
     jobs = _jobs(args, names, zenoh)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.finished_only:
-        import json  # noqa: PLC0415
-
         results = [json.loads(j.path.read_text()) for j in jobs if j.path.exists()]
         if not results:
             raise UserError(f"no finished episode of this grid under {args.out}")
@@ -112,8 +105,6 @@ def main(args: argparse.Namespace) -> int:
     served = [n for n in names if n != SUMO_PLANNER] if zenoh is not None else []
     with contextlib.ExitStack() as stack:
         if served:
-            from bridge import client  # noqa: PLC0415
-
             try:
                 started = stack.enter_context(served_planners(served, zenoh, args.checkpoint, jobs[0].planner_kw,
                                                               spawn=not args.no_spawn))

@@ -4,11 +4,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from bridge.client import Discovery, query_info
+from planner_service import planners, transport
+from planner_service.arguments import float_in
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from planner_service import transport
-    from planner_service.cli import float_in
-
     parser.add_argument("--wait-s", type=float_in(0, 600, lo_open=False), default=1.0,
                         help="at most this long for the links to the running processes to come up and, while none is found, to keep asking (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per instance")
@@ -17,12 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.client import Discovery, query_info
-    from planner_service import transport
-
     if args.local:
-        from planner_service import planners
-
         print("\n".join(planners.names()))
         return 0
     session, ep = transport.session_from_args(args)

@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+
+from bridge.recording import read_recording
+from planner_service import planners, wire
+from planner_service.errors import UserError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -20,9 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def replay(path: str, planner_name: str, checkpoint: str | None = None) -> dict:
     """Report: counts and the max |difference| per target field, recorded vs re-planned."""
-    from bridge.recording import read_recording
-    from planner_service import planners
-
     kw = {"checkpoint": checkpoint} if checkpoint else {}
     runs: dict[str, object] = {}
     replanned: dict[tuple[str, int], object] = {}
@@ -53,11 +55,6 @@ def replay(path: str, planner_name: str, checkpoint: str | None = None) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    import os
-
-    from planner_service.cli import UserError
-    from planner_service import wire
-
     if not os.path.isfile(args.recording):
         raise UserError(f"recording {args.recording!r} not found")
     with open(args.recording, "rb") as f:

@@ -17,12 +17,23 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from planner_service.cli import UserError, float_in, int_at_least
+import sumo_scenarios
+from bridge import client
+from bridge.byo import byo_scenario
+from bridge.client import RemotePlanner
+from bridge.ego import EgoParams
+from bridge.episode import EXIT_PLANNER_UNAVAILABLE, SUMO_PLANNER, EpisodeConfig, SumoError, run_episode, write_episode
+from bridge.monitor import MonitorHook
+from bridge.progress import ProgressLine
+from bridge.recording import McapRecorder
+from bridge.render import GifRecorder
+from bridge.roadmap import RoadMap
+from planner_service import planners, transport
+from planner_service.arguments import float_in, int_at_least
+from planner_service.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from bridge import client  # noqa: PLC0415
-
     p.add_argument("--scenario", default="onramp_short", help="scenario name (see `p2dbm scenarios`)")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="traffic initialisation (0-19 = benchmark)")
     p.add_argument("--planner", default="p2dbm_route", help="planner name (p2dbm_route, p2dbm, autopilot, sumo, ...)")
@@ -54,8 +65,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _scenario(args: argparse.Namespace):
-    import sumo_scenarios  # noqa: PLC0415
-
     if args.net is None and args.sumocfg is None:
         if args.from_edge or args.to_edge or args.routes:
             raise UserError("--from/--to/--routes need --net FILE.net.xml or --sumocfg (a scenario has its own route)")
@@ -63,7 +72,6 @@ def _scenario(args: argparse.Namespace):
             return sumo_scenarios.load(args.scenario)
         except ValueError as e:
             raise UserError(str(e)) from None
-    from bridge.byo import byo_scenario  # noqa: PLC0415
 
     try:
         return byo_scenario(args.net, args.from_edge, args.to_edge, args.flow_rate, args.time_limit,
@@ -87,11 +95,6 @@ def _check_writable(path: Path, what: str, is_dir: bool = False) -> None:
 
 def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
     """(scenario, EpisodeConfig, planner options, ClientConfig or None); UserError on any mistake."""
-    from bridge import client  # noqa: PLC0415
-    from bridge.ego import EgoParams  # noqa: PLC0415
-    from bridge.episode import SUMO_PLANNER, EpisodeConfig  # noqa: PLC0415
-    from planner_service import planners, transport  # noqa: PLC0415
-
     scen = _scenario(args)
     try:
         # --realtime (its flags are the client's): the episode ticks on the wall clock, in-process
@@ -127,15 +130,10 @@ def _planner(args: argparse.Namespace, kw: dict, zcfg: Any, hooks: list) -> Any:
     """The planner for this run: None for the bridge-side `sumo` driver, an in-process planner
     with --inproc, else a Zenoh client (a planner alive by that name, or a spawned one). Adds
     the live-monitoring publisher to `hooks`; closes everything after (bounded)."""
-    from bridge import client  # noqa: PLC0415
-    from bridge.episode import SUMO_PLANNER  # noqa: PLC0415
-
     if args.planner == SUMO_PLANNER:
         yield None
         return
     if zcfg is None:
-        from planner_service import planners  # noqa: PLC0415
-
         try:
             planner = planners.make(args.planner, **kw, **({"checkpoint": args.checkpoint} if args.checkpoint else {}))
         except (ValueError, FileNotFoundError) as e:
@@ -150,8 +148,6 @@ def _planner(args: argparse.Namespace, kw: dict, zcfg: Any, hooks: list) -> Any:
         except client.PlannerUnavailable as e:
             raise UserError(str(e)) from None
         if zcfg.monitor:
-            from bridge.monitor import MonitorHook  # noqa: PLC0415
-
             hooks.append(MonitorHook(link.session, link.namespace))
         yield planner
 
@@ -159,8 +155,6 @@ def _planner(args: argparse.Namespace, kw: dict, zcfg: Any, hooks: list) -> Any:
 def _planner_block(result: dict, planner: Any, kw: dict) -> None:
     """episode.json "planner": the instance that finished the episode (after a failover, not
     the first one), and the options it ran with."""
-    from bridge.client import RemotePlanner  # noqa: PLC0415
-
     block = planner.final_info() if isinstance(planner, RemotePlanner) else dict(result["config"]["planner"])
     if planner is not None and not isinstance(planner, RemotePlanner):
         block["planner_kw"] = dict(kw)
@@ -168,25 +162,16 @@ def _planner_block(result: dict, planner: Any, kw: dict) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.episode import EXIT_PLANNER_UNAVAILABLE, SumoError, run_episode, write_episode  # noqa: PLC0415
-
     scen, cfg, kw, zcfg = _check(args)
     hooks: list = []
     if args.render is not None:
-        from bridge.render import GifRecorder  # noqa: PLC0415
-        from bridge.roadmap import RoadMap  # noqa: PLC0415
-
         hooks.append(GifRecorder(args.render, RoadMap.load(scen.net_file)))
     if args.record is not None:
-        from bridge.recording import McapRecorder  # noqa: PLC0415
-
         hooks.append(McapRecorder(str(args.record)))
     with _planner(args, kw, zcfg, hooks) as planner:
         for h in hooks:  # hooks that read the planner itself (the GIF draws an in-process search)
             getattr(h, "attach", lambda _p: None)(planner)
         if not args.quiet and sys.stderr.isatty():
-            from bridge.progress import ProgressLine  # noqa: PLC0415
-
             hooks.append(ProgressLine(stats=getattr(planner, "stats", None)))
         try:
             result = run_episode(cfg, planner, hooks, scenario=scen).to_dict()

@@ -7,7 +7,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from planner_service.cli import UserError
+from bridge.evaluate import parse_seeds
+from bridge.summary import summarize
+from planner_service.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -19,10 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bridge.summary import summarize  # noqa: PLC0415
-
     out = args.out or (args.dirs[0] if args.dirs[0].is_dir() else args.dirs[0].parent)
-    from bridge.evaluate import parse_seeds  # noqa: PLC0415
 
     try:
         seeds = set(parse_seeds(args.seeds)) if args.seeds else None

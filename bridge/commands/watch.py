@@ -11,11 +11,11 @@ import sys
 import threading
 import time
 
+from planner_service import transport, wire
+from planner_service.arguments import float_in
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from planner_service import transport
-    from planner_service.cli import float_in
-
     parser.add_argument("--run", default="*", type=_run_arg, help="only this run id (default: every run)")
     parser.add_argument("--every", type=float_in(0, 3600), default=1.0, metavar="S", help="print interval (default 1 s)")
     parser.add_argument("--duration", type=float_in(0, 1e7, lo_open=False), default=0.0, metavar="S",
@@ -25,8 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_arg(raw: str) -> str:
-    from planner_service import wire
-
     if not raw:
         raise argparse.ArgumentTypeError("expected a run id or *")
     return raw if raw == "*" else wire.key_chunk(raw)  # the key chunk the bridge publishes that run under
@@ -40,8 +38,6 @@ class Board:
         self.runs: dict[str, dict] = {}
 
     def on_sample(self, sample) -> None:
-        from planner_service import wire
-
         parts = str(sample.key_expr).split("/")
         run, kind = parts[-2], parts[-1]
         try:
@@ -73,8 +69,6 @@ class Board:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service import transport, wire
-
     session, _ = transport.session_from_args(args)
     board = Board()
     subs = [session.declare_subscriber(wire.sim_pattern(args.namespace, args.run, kind), board.on_sample)

@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from planner_service.data.episodes import DataError
+from planner_service.data.store import Store, ensure_store
+from planner_service.errors import UserError
+from planner_service.model.config import FeatureConfig
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="collection dir (output of p2dbm collect)")
@@ -14,12 +19,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service.cli import UserError
-
-    from planner_service.data.episodes import DataError
-    from planner_service.data.store import Store, ensure_store
-    from planner_service.model.config import FeatureConfig
-
     kw = {k: v for k, v in (("route_points", args.route_points), ("route_stride", args.route_stride)) if v is not None}
     try:
         sdir = ensure_store(args.data, FeatureConfig(**kw), args.out)

@@ -9,6 +9,14 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from planner_service.data.episodes import DataError, episode_files, futures, read_episode
+from planner_service.data.store import Store, ensure_store
+from planner_service.errors import UserError
+from planner_service.model import checkpoint
+from planner_service.model.features import featurize_scene, to_tensors
+from planner_service.model.loss import constant_velocity, metric_sums
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,11 +32,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def evaluate(model, store, batch_size: int, samples: int) -> dict[str, dict[str, float]]:
-    import torch
-
-    from planner_service.model.features import to_tensors
-    from planner_service.model.loss import constant_velocity, metric_sums
-
     acc: dict[str, dict[str, list[float]]] = {"model": {}, "cv": {}}
     with torch.no_grad():
         for raw in store.batches(batch_size):
@@ -67,11 +70,6 @@ def route_following(model, data_dir: Path, split: str, batch_size: int, samples:
     """Per scenario (variants under their benchmark name) over scenes whose ego has its whole
     future: counts of scenes where any ego mode / the most likely ego mode / the logged future /
     constant velocity stays within tol_m of the scene's route at all H steps."""
-    import torch
-
-    from planner_service.data.episodes import episode_files, futures, read_episode
-    from planner_service.model.features import featurize_scene, to_tensors
-
     fc, H = model.fc, model.fc.horizon
     acc: dict[str, np.ndarray] = {}
     pending: list[tuple[str, dict, np.ndarray]] = []
@@ -120,13 +118,6 @@ def route_table(acc: dict, tol_m: float) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service.cli import UserError
-    import torch
-
-    from planner_service.data.episodes import DataError
-    from planner_service.data.store import Store, ensure_store
-    from planner_service.model import checkpoint
-
     torch.set_num_threads(args.threads)
     try:
         model, meta = checkpoint.load(args.checkpoint)

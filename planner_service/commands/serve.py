@@ -2,15 +2,19 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
 
+from planner_service import transport
+from planner_service.arguments import int_at_least
+from planner_service.errors import UserError
+from planner_service.planners import parse_kwargs
+from planner_service.service import PlannerService
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from planner_service import transport
-    from planner_service.cli import int_at_least
-
     parser.add_argument("--planner", required=True, help="registered planner to host (see `p2dbm planners --local`)")
     parser.add_argument("--name", default=None, help="name to serve it under (default: the planner's name)")
     parser.add_argument("--instance", default=None, help="instance id (default: random)")
@@ -26,15 +30,8 @@ def _raise_interrupt(*_: object) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import os
-
-    from planner_service.cli import UserError
-    from planner_service import transport
-    from planner_service.service import PlannerService
-
     if args.checkpoint and not os.path.isfile(args.checkpoint):
         raise UserError(f"checkpoint {args.checkpoint!r} not found")
-    from planner_service.planners import parse_kwargs
 
     transport.check_args(args)
     try:

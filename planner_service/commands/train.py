@@ -57,7 +57,7 @@ def _new_preset(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service.cli import UserError
+    from planner_service.errors import UserError
     from planner_service.planners import set_torch_threads
 
     set_torch_threads(args.threads)  # before torch loads (OMP_WAIT_POLICY: see there)

@@ -7,7 +7,8 @@ The MLP's last layer is linear, p_ij = W_2 h_ij + b_2 with h_ij of width `rel_hi
     sum_j a_ij V_ij = sum_j a_ij W_v u_j  +  (W_v W_2) sum_j a_ij h_ij  +  W_v b_2
 
 Tokens are projected once per token; per pair only an h-wide dot product per head is left
-(DESIGN.md, "Where the cost is"). The memory LayerNorm is applied to u_j (not u_j + p_ij),
+(the cost is in the per-pair work: M memory slots per query, against one projection per
+token). The memory LayerNorm is applied to u_j (not u_j + p_ij),
 which is what makes the fold exact. `planner_service.model.naive` computes the unfolded
 formula pair by pair; the tests hold the two equal.
 

@@ -5,6 +5,7 @@ configs, data provenance, git commit, metrics, training progress), so loading wi
 `torch.load(weights_only=True)` unpickles no arbitrary objects."""
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -49,8 +50,6 @@ def save(path: Path, model: P2DBM, meta: dict[str, Any], train_state: dict[str, 
 
 
 def _asdict(cfg: Any) -> dict:
-    import dataclasses
-
     return dataclasses.asdict(cfg)
 
 

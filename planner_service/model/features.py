@@ -149,6 +149,6 @@ def trim(batch: dict, names: Sequence[str] = TOKEN_NAMES) -> dict:
 
 def to_tensors(batch: dict, device: str = "cpu") -> dict:
     """numpy feature batch -> torch tensors, trimmed to the valid prefix of each block."""
-    import torch
+    import torch  # lazy: featurizing (p2dbm dataset, the sample store) runs without torch
 
     return trim({k: torch.as_tensor(v, device=device) for k, v in batch.items()})
