@@ -1,6 +1,7 @@
 """Failure-detection benchmark: how fast the bridge notices a dead or hung planner, and how
-fast a planner service stops. The tests only check these with generous bounds (a loaded CI
-machine must not fail them); the figures the README promises come from here.
+fast a planner service stops. The tests check that each of these happens and by which
+mechanism, never how fast (a loaded CI machine must not fail them); the figures the README
+promises come from here.
 
     python benchmarks/bench_failover.py [--n 5]
 
