@@ -131,13 +131,14 @@ def replan_flops(planner, scene) -> float:
 def model_passes(model, scene, samples: int, steps: int, n: int, threads: int = 1) -> dict:
     """ms of the closed-loop passes of one replan (steps - 1 passes over K * N rollouts, random
     modes), through model(batch), through rollout_step, and through rollout_step in chunks of
-    16 rollouts on `threads` Python threads (P2DBMConfig.rollout_chunk)."""
+    16 rollouts on `threads` Python threads (RolloutSwitches.rollout_chunk)."""
     import torch
 
     from planner_service.model.features import featurize, to_tensors
-    from planner_service.planners.p2dbm import P2DBMConfig, _rollout_step
+    from planner_service.planners.search.config import RolloutSwitches
+    from planner_service.planners.search.rollout import rollout_step
 
-    chunked = P2DBMConfig(rollout_chunk=16, rollout_threads=threads)
+    chunked = RolloutSwitches(rollout_chunk=16, rollout_threads=threads)
 
     with torch.inference_mode():
         f = to_tensors(featurize([scene], model.fc))
@@ -150,7 +151,7 @@ def model_passes(model, scene, samples: int, steps: int, n: int, threads: int = 
         full = lambda _: [model(dict(f, veh=veh, veh_mask=vmask), context=ctx).mean[bi, ai, z, 0]  # noqa: E731
                           for _ in range(steps - 1)]
         step = lambda _: [model.rollout_step(veh, vmask, ctx, z) for _ in range(steps - 1)]  # noqa: E731
-        chunk = lambda _: [_rollout_step(model, veh, vmask, ctx, z, chunked) for _ in range(steps - 1)]  # noqa: E731
+        chunk = lambda _: [rollout_step(model, veh, vmask, ctx, z, chunked) for _ in range(steps - 1)]  # noqa: E731
         full(None), step(None), chunk(None)
         return {"forward_ms": float(np.percentile(_times(full, [None], n), 50)),
                 "rollout_step_ms": float(np.percentile(_times(step, [None], n), 50)),

@@ -15,8 +15,12 @@ torch = pytest.importorskip("torch")
 
 from planner_service.model.config import FeatureConfig  # noqa: E402
 from planner_service.model.network import Prediction  # noqa: E402
-from planner_service.planners import p2dbm  # noqa: E402
-from planner_service.planners.p2dbm import P2DBMConfig  # noqa: E402
+from planner_service.planners.search.candidates import propose  # noqa: E402
+from planner_service.planners.search.config import P2DBMConfig  # noqa: E402
+from planner_service.planners.search.forecast import forecast  # noqa: E402
+from planner_service.planners.search.rollout import simulate  # noqa: E402
+from planner_service.planners.search.scoring import score  # noqa: E402
+from planner_service.planners.search.selection import select  # noqa: E402
 from planner_service.wire import CAPS, empty_scene  # noqa: E402
 from planner_service.world_model import Judge, RewardConfig  # noqa: E402
 
@@ -73,20 +77,20 @@ class StubModel:
 def search(model, cfg):
     scene = road_scene()
     gen = torch.Generator().manual_seed(0)
-    fc = p2dbm.forecast(model, scene)
-    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
-    states = p2dbm.simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s)
+    fc = forecast(model, scene)
+    cand = propose(fc, scene, cfg, FC.scale_m, FC.step_s, gen)
+    states = simulate(model, fc, cand, cfg.plan_steps, cfg.others, FC.step_s)
     B = cand.z.shape[0]
     vmask = fc.feats["veh_mask"].expand(B, -1)
-    returns = p2dbm.score(fc.feats["veh"].expand(B, -1, -1), states, vmask, Judge.of(scene, FC.scale_m, FC.step_s, RewardConfig()))
-    return p2dbm.select(returns, cand.samples)
+    returns = score(fc.feats["veh"].expand(B, -1, -1), states, vmask, Judge.of(scene, FC.scale_m, FC.step_s, RewardConfig()))
+    return select(returns, cand.samples)
 
 
 def test_only_the_free_learned_mode_is_chosen():
     """Mode 0 keeps 10 m/s into the stopped car (the best speed reward until it hits), mode 1
     stops at once, mode 2 swerves off the road: only mode 1 is free."""
     model = StubModel([(5.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, -10.0), (4.0, 4.0, 0.0, 0.0)])
-    best, values = search(model, P2DBMConfig(samples=2, plan_steps=8))
+    best, values = search(model, P2DBMConfig.of(samples=2, plan_steps=8))
     assert best == 1, values
     assert values[0] < values[1] - 10 and values[2] < values[1] - 10  # both pay the collision
 
@@ -96,11 +100,11 @@ def test_only_the_braking_proposal_is_chosen():
     to the left (3.5 m) avoids it and stays on the road; one 7 m to the left leaves the road.
     Braking hard or the lane change are free; the lane change keeps its speed and wins."""
     model = StubModel([(0.0, 0.0, 0.0, 0.0)])
-    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+    cfg = P2DBMConfig.of(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
                       accels_mps2=(-7.0, 0.0, 3.0), lateral_offsets_m=(0.0,))
     best, values = search(model, cfg)
     assert best == 0, values  # on the route only braking (-7 m/s^2: stops in 7.1 m) is free
-    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+    cfg = P2DBMConfig.of(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
                       accels_mps2=(-7.0, 0.0), lateral_offsets_m=(0.0, 3.5, 7.0))
     best, values = search(model, cfg)
     # candidates: (-7, 0 m), (0, 0 m), (-7, 3.5 m), (0, 3.5 m), (-7, 7 m), (0, 7 m)
@@ -162,10 +166,10 @@ def test_lane_keeping_proposals_hold_the_ego_lane_where_the_route_leaves_it():
     scene.vehicles_mask[1] = False  # no car ahead
     scene.road[:40][scene.road[:40, 0] >= 40.0, 4] = 1.0  # the right lane's points from 40 m: a junction
     scene.route[:, 1] = np.where(scene.route[:, 0] >= 8.0, 3.5, scene.route[:, 0] / 8.0 * 3.5)
-    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, accels_mps2=(0.0,),
+    cfg = P2DBMConfig.of(samples=1, plan_steps=8, learned_modes=False, proposals=True, accels_mps2=(0.0,),
                       keep_lane_accels_mps2=(0.0, 2.0))
-    fc = p2dbm.forecast(StubModel([(0.0, 0.0, 0.0, 0.0)]), scene)
-    cand = p2dbm.propose(fc, scene, cfg, FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
+    fc = forecast(StubModel([(0.0, 0.0, 0.0, 0.0)]), scene)
+    cand = propose(fc, scene, cfg, FC.scale_m, FC.step_s, torch.Generator().manual_seed(0))
     keep = cand.plans[1:]  # [the route proposal, then the two lane-keeping ones]
     assert len(keep) == 2 and np.allclose(keep[:, :, 1], 0.0, atol=1e-6)  # in the ego's lane
     assert np.all(keep[:, -1, 0] >= 39.0)
@@ -175,9 +179,9 @@ def test_worst_weight_prefers_the_candidate_that_is_safe_in_every_draw():
     """Candidate 0 is fast in three draws and collides in the fourth, candidate 1 is slower and
     free in all four: the paper's mean picks 0, the worst-sample blend picks 1."""
     returns = torch.tensor([6.0, 6.0, 6.0, -5.0, 2.5, 2.5, 2.5, 2.5])  # means 3.25 and 2.5
-    best, values = p2dbm.select(returns, 4)
+    best, values = select(returns, 4)
     assert best == 0 and values.tolist() == [3.25, 2.5]
-    best, values = p2dbm.select(returns, 4, worst_weight=0.5)
+    best, values = select(returns, 4, worst_weight=0.5)
     assert best == 1 and values.tolist() == [-0.875, 2.5]
     with pytest.raises(ValueError, match="worst_weight"):
         P2DBMConfig(worst_weight=1.5)
@@ -188,7 +192,7 @@ def test_the_follow_proposal_stops_behind_the_standing_car_and_beats_braking_at_
     of it; the follow profile keeps speed and brakes at 3 m/s^2 to stand 2 m behind it: free,
     and faster for longer, so it is chosen."""
     model = StubModel([(0.0, 0.0, 0.0, 0.0)])
-    cfg = P2DBMConfig(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
+    cfg = P2DBMConfig.of(samples=1, plan_steps=8, learned_modes=False, proposals=True, others="constant_velocity",
                       accels_mps2=(-7.0, 0.0), follow_accels_mps2=(0.0,))
     best, values = search(model, cfg)
     assert len(values) == 3 and best == 2, values

@@ -101,7 +101,7 @@ def test_rollouts_reselect_the_route_tokens_of_the_moved_ego():
     """At the planned pose the re-selected route tokens are the featurizer's own (and the
     model's step is the same); an ego moved 30 m along its route sees points further on."""
     from planner_service.model.features import _select_route
-    from planner_service.planners import p2dbm as P
+    from planner_service.planners.search import forecast as P
 
     pl = planners.make("p2dbm", samples=1)
     fcfg = pl.model.fc
@@ -115,7 +115,7 @@ def test_rollouts_reselect_the_route_tokens_of_the_moved_ego():
             assert sorted(np.flatnonzero(got.numpy()).tolist()) == want
             z = torch.zeros(veh.shape[:2], dtype=torch.long)
             a = pl.model.rollout_step(veh, vmask, fc.ctx, z)
-            b = pl.model.rollout_step(veh, vmask, P._with_route(fc, veh[:, 0], fcfg), z)
+            b = pl.model.rollout_step(veh, vmask, P.with_route(fc, veh[:, 0], fcfg), z)
             assert torch.allclose(a, b, atol=1e-5)
             moved = veh.clone()
             moved[:, 0, :2] = fc.route_xy[min(15, len(q) - 1)]  # ~30 m on, route points 2 m apart

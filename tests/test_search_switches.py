@@ -90,10 +90,10 @@ def test_reach_margin_chooses_the_exact_candidate_on_95_percent_of_recorded_scen
     ones), for the proposals of `p2dbm_route` and the learned modes of `p2dbm` (N 4, T 8): the
     chosen candidate is the exact search's on >= 95 % of the 32 searches, and fewer vehicles
     react."""
-    from planner_service.planners import p2dbm as search
+    from planner_service.planners.search import rollout as search
 
     reacting = []
-    real = search._reactive
+    real = search.reactive
 
     def counted(*a, **k):
         r = real(*a, **k)
@@ -103,11 +103,11 @@ def test_reach_margin_chooses_the_exact_candidate_on_95_percent_of_recorded_scen
     pairs = []
     for name in ("p2dbm_route", "p2dbm"):
         exact = _decisions(planners.make(name, samples=4), scenes)
-        search._reactive = counted
+        search.reactive = counted
         try:
             approx = _decisions(planners.make(name, samples=4, reach_margin_m=10.0), scenes)
         finally:
-            search._reactive = real
+            search.reactive = real
         pairs += list(zip(exact, approx))
     agree = np.mean([a[0] == b[0] for a, b in pairs])
     assert agree >= 0.95, f"same candidate on {100 * agree:.0f} % of {len(pairs)} searches"
@@ -175,7 +175,22 @@ def test_switches_are_checked():
     for bad in ({"rollout_chunk": -1}, {"rollout_threads": 0}, {"reactive_radius_m": -5.0}, {"reach_margin_m": -1.0},
                 {"freeze_far": True}):
         with pytest.raises(ValueError):
-            P2DBMConfig(**bad)
+            P2DBMConfig.of(**bad)
+
+
+def test_flat_keys_reach_the_part_that_has_them_and_an_unknown_key_names_the_valid_ones():
+    """--planner-kw keeps its flat keys: each goes to the search, its profiles, its rollout
+    switches or the reward; an unknown key is one ValueError naming the valid keys."""
+    from planner_service.planners.p2dbm import P2DBMConfig
+
+    cfg = P2DBMConfig.of(rollout_chunk=16, reach_margin_m=10, samples=8, learned_modes=True, others="open_loop",
+                         follow_accels_mps2="1.5,3", lane_gap=True, freeze_far=True)
+    assert (cfg.rollout.rollout_chunk, cfg.rollout.reach_margin_m, cfg.rollout.freeze_far) == (16, 10, True)
+    assert (cfg.samples, cfg.learned_modes, cfg.others) == (8, True, "open_loop")
+    assert cfg.profiles.follow_accels_mps2 == (1.5, 3.0) and cfg.reward.lane_gap
+    assert cfg.flat()["rollout_chunk"] == 16 and cfg.flat()["reward"]["lane_gap"] is True
+    with pytest.raises(ValueError, match="unknown search planner option 'bogus'; valid: .*rollout_chunk"):
+        planners.make("p2dbm", bogus=1)
 
 
 def test_more_than_one_torch_thread_sets_a_passive_openmp_wait_policy():

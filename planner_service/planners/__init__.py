@@ -72,7 +72,7 @@ def set_torch_threads(threads: int) -> None:
         # threads sleep instead of spinning; read when torch loads. On a busy machine x6 (README, Benchmarks)
         os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     if threads:
-        import torch
+        import torch  # torch loads only where a process asks for its threads (start-up time)
 
         if torch.get_num_threads() != threads:
             torch.set_num_threads(threads)

@@ -14,22 +14,25 @@ Every replan, as a visible pipeline (`CVAEPlanner.search`):
   4. select: the ego latent with the best mean return; its forecast's first waypoint (0.5 s
      ahead) is the Target.
 The MPC around the search (replan every `replan_every` ticks, follow the held plan in
-between, reset, info) is P2DBMPlanner's. The budget equals p2dbm's: K ego candidates x N
+between, reset) is the search planner's (search/mpc.py). The budget equals p2dbm's: K ego candidates x N
 samples (the paper: 8 x 8 = 64; registered with p2dbm's benchmark settings, N = 4 and a
 replan every 0.5 s). torch is imported only when a planner is built.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from planner_service.model.features import featurize, to_tensors
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path, load_model
-from planner_service.planners.p2dbm import BENCHMARK, P2DBMPlanner, SearchTrace, select
+from planner_service.planners.p2dbm import BENCHMARK
+from planner_service.planners.search.mpc import RecedingHorizon
+from planner_service.planners.search.selection import SearchTrace, select
 from planner_service.wire import Scene
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_cvae.pt"
@@ -47,14 +50,14 @@ class CVAEConfig:
             raise ValueError("ego_latents, samples, plan_steps and replan_every must be >= 1")
 
 
-class CVAEPlanner(P2DBMPlanner):
-    """P2DBMPlanner's MPC (plan, the held plan between replans, reset, info) around the
-    latent search below."""
+class CVAEPlanner(RecedingHorizon):
+    """The search planner's MPC (plan, the held plan between replans, reset) around the latent
+    search below."""
 
     name = "cvae"
 
     def __init__(self, checkpoint: str | Path | None = None, name: str = "cvae", **overrides: Any):
-        import torch
+        import torch  # torch and the world model (torch) load only when a planner is built
 
         from planner_service.world_model import RewardConfig
 
@@ -75,19 +78,17 @@ class CVAEPlanner(P2DBMPlanner):
         self.step_s = self.model.fc.step_s
 
     def info(self) -> dict[str, Any]:
-        return {**super().info(), "model": f"P2DBM cvae latent={self.model.cfg.latent}"}
+        return {"planner": self.name, "model": f"P2DBM cvae latent={self.model.cfg.latent}",
+                "checkpoint": str(self.path), "checkpoint_sha256": self.sha256,
+                "config": {**asdict(self.cfg), "reward": asdict(self.reward)}, "git_commit": self.meta.get("git_commit", "")}
 
     def search(self, scene: Scene) -> tuple[int, np.ndarray, np.ndarray]:
         """One replan: -> (the chosen ego latent, values [K] (mean discounted return per ego
         latent), the ego latents' trajectories [K, H, 4] (metres, ego frame: x, y, yaw, speed))."""
         torch = self._torch
-        from planner_service.model.features import featurize, to_tensors
-        from planner_service.world_model import advance, boxes_overlap, road_tensor, step_reward
-
-        fc, rc, cfg = self.model.fc, self.reward, self.cfg
+        fc, cfg = self.model.fc, self.cfg
         scale = fc.scale_m
         K, N = cfg.ego_latents, cfg.samples
-        B = K * N
         with torch.inference_mode():
             f = to_tensors(featurize([scene], fc))
             ctx = self.model.encode_context(f)  # static tokens projected once per replan
@@ -98,44 +99,7 @@ class CVAEPlanner(P2DBMPlanner):
             z_oth = torch.randn(N, A, D, generator=self._gen)
             z = z_oth.repeat(K, 1, 1)
             z[:, 0] = z_ego.repeat_interleave(N, 0)
-            z = z[:, :, None]
-            vmask = f["veh_mask"].expand(B, -1)
-            veh = f["veh"].expand(B, -1, -1).clone()
-            route_xy = torch.as_tensor(scene.route[scene.route_mask, :2].astype(np.float32))
-            road = road_tensor(scene)
-            p = scene.pedestrians[scene.pedestrians_mask]
-            peds = torch.as_tensor(p.astype(np.float32)) if len(p) else None
-            ret = torch.zeros(B)
-            done = torch.zeros(B, dtype=torch.bool)
-            track = [veh[..., :2] * scale]
-            ego0 = None
-            for t in range(cfg.plan_steps):  # 2. simulate the rollouts that have not collided
-                run = ~done
-                if run.all():
-                    pred = self.model(dict(f, veh=veh, veh_mask=vmask), context=ctx, z=z)
-                    veh = advance(veh, pred.mean[:, :, 0, 0] * vmask[..., None])
-                elif not run.any():  # every rollout has collided: nothing later counts
-                    track += [veh[..., :2] * scale] * (cfg.plan_steps - t)
-                    break
-                else:
-                    pred = self.model(dict(f, veh=veh[run], veh_mask=vmask[run]), context=ctx, z=z[run])
-                    veh = veh.clone()
-                    veh[run] = advance(veh[run], pred.mean[:, :, 0, 0] * vmask[run][..., None])
-                if t == 0:
-                    ego0 = pred.mean[:, 0, 0]  # [B, H, 4] the ego's forecast at t = 0
-                track.append(veh[..., :2] * scale)
-                r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)  # 3. score
-                if peds is not None:
-                    t_s = (t + 1) * self.step_s
-                    px = peds[:, 0] + peds[:, 3] * torch.cos(peds[:, 2]) * t_s
-                    py = peds[:, 1] + peds[:, 3] * torch.sin(peds[:, 2]) * t_s
-                    pb = torch.stack([px, py, peds[:, 2], peds[:, 4], peds[:, 5]], -1)
-                    e = veh[:, 0]
-                    eb = torch.stack([e[:, 0] * scale, e[:, 1] * scale, e[:, 2], e[:, 4] * scale, e[:, 5] * scale], -1)
-                    coll = coll | boxes_overlap(eb[:, None], pb[None]).any(-1)
-                new = coll & ~done
-                ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
-                done |= coll
+            ret, ego0, track = self._rollouts(scene, f, ctx, z[:, :, None])  # 2. and 3.
             best, values = select(ret, N)  # 4.
             ego = ego0.view(K, N, -1, 4)[:, 0].double().numpy()  # the same for every n (no z of others in it)
             xy = torch.stack(track, 2).view(K, N, A, -1, 2)  # [K, N, A, T+1, 2] metres, ego frame
@@ -146,6 +110,54 @@ class CVAEPlanner(P2DBMPlanner):
         self.last_search = SearchTrace(scene.seq, traj.astype(np.float32), values.astype(np.float32), best,
                                        xy[best].numpy().astype(np.float32).transpose(0, 2, 1, 3), m)
         return best, values, traj
+
+    def _rollouts(self, scene: Scene, f: dict, ctx: Any, z: Any) -> tuple[Any, Any, list]:
+        """2. simulate the B rollouts of latents z [B, A, 1, D] that have not collided, 3. score
+        them -> (discounted returns [B], the ego's t = 0 forecast [B, H, 4], every step's
+        positions [B, A, 2] in metres)."""
+        torch = self._torch
+        from planner_service.world_model import advance, boxes_overlap, road_tensor, step_reward  # torch, as above
+
+        rc, scale, steps = self.reward, self.model.fc.scale_m, self.cfg.plan_steps
+        B = z.shape[0]
+        vmask = f["veh_mask"].expand(B, -1)
+        veh = f["veh"].expand(B, -1, -1).clone()
+        route_xy = torch.as_tensor(scene.route[scene.route_mask, :2].astype(np.float32))
+        road = road_tensor(scene)
+        p = scene.pedestrians[scene.pedestrians_mask]
+        peds = torch.as_tensor(p.astype(np.float32)) if len(p) else None
+        ret = torch.zeros(B)
+        done = torch.zeros(B, dtype=torch.bool)
+        track = [veh[..., :2] * scale]
+        ego0 = None
+        for t in range(steps):
+            run = ~done
+            if run.all():
+                pred = self.model(dict(f, veh=veh, veh_mask=vmask), context=ctx, z=z)
+                veh = advance(veh, pred.mean[:, :, 0, 0] * vmask[..., None])
+            elif not run.any():  # every rollout has collided: nothing later counts
+                track += [veh[..., :2] * scale] * (steps - t)
+                break
+            else:
+                pred = self.model(dict(f, veh=veh[run], veh_mask=vmask[run]), context=ctx, z=z[run])
+                veh = veh.clone()
+                veh[run] = advance(veh[run], pred.mean[:, :, 0, 0] * vmask[run][..., None])
+            if t == 0:
+                ego0 = pred.mean[:, 0, 0]  # [B, H, 4] the ego's forecast at t = 0
+            track.append(veh[..., :2] * scale)
+            r, coll, _ = step_reward(veh, vmask, route_xy, scale, rc, road)
+            if peds is not None:
+                t_s = (t + 1) * self.step_s
+                px = peds[:, 0] + peds[:, 3] * torch.cos(peds[:, 2]) * t_s
+                py = peds[:, 1] + peds[:, 3] * torch.sin(peds[:, 2]) * t_s
+                pb = torch.stack([px, py, peds[:, 2], peds[:, 4], peds[:, 5]], -1)
+                e = veh[:, 0]
+                eb = torch.stack([e[:, 0] * scale, e[:, 1] * scale, e[:, 2], e[:, 4] * scale, e[:, 5] * scale], -1)
+                coll = coll | boxes_overlap(eb[:, None], pb[None]).any(-1)
+            new = coll & ~done
+            ret += (rc.discount ** t) * torch.where(done, torch.zeros_like(r), r - rc.collision * new.float())
+            done |= coll
+        return ret, ego0, track
 
 
 @register("cvae")

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from planner_service.model.features import featurize, to_tensors
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.wire import Scene, Target
@@ -55,7 +56,7 @@ def load_model(path: str | Path) -> LoadedModel:
     """The checkpoint at `path`, read, hashed and built once per process (a file rewritten in
     place, with a new mtime or size, is loaded again). CheckpointError (a ValueError) if it is
     missing or corrupt."""
-    from planner_service.model import checkpoint as ckpt
+    from planner_service.model import checkpoint as ckpt  # torch: loaded only when a planner is built
 
     path = Path(path)
     if not path.is_file():
@@ -73,7 +74,7 @@ def load_model(path: str | Path) -> LoadedModel:
 
 class ImitationPlanner(Planner):
     def __init__(self, name: str, checkpoint: str | Path | None = None):
-        import torch
+        import torch  # torch: loaded only when a planner is built
 
         self.name = name
         self.path = checkpoint_path(checkpoint, CHECKPOINT_DIR / DEFAULT_CHECKPOINTS[name])
@@ -87,8 +88,6 @@ class ImitationPlanner(Planner):
                 "git_commit": self.meta.get("git_commit", "")}
 
     def plan(self, scene: Scene) -> Target:
-        from planner_service.model.features import featurize, to_tensors
-
         t0 = time.perf_counter()
         scale = self.model.fc.scale_m
         with self._torch.no_grad():

@@ -29,7 +29,7 @@ from planner_service import kinematics
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
-from planner_service.planners.p2dbm import SearchTrace
+from planner_service.planners.search.selection import SearchTrace
 from planner_service.wire import Scene, Target, col
 
 
