@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from planner_service.data.episodes import data_fingerprint, manifest_hash
 from planner_service.data.store import Store, ensure_store
+from planner_service.data.search_plans import EGO_TARGETS, ego_targets
 from planner_service.model import checkpoint
 from planner_service.model.config import FeatureConfig, ModelConfig, Preset, TrainConfig, from_dict
 from planner_service.model.features import to_tensors
@@ -247,7 +248,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
           extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
           init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True,
-          new_data: bool = False, chunks: int = 1, threads: int = 1) -> dict[str, Any]:
+          new_data: bool = False, chunks: int = 1, threads: int = 1, ego_target: str = "logged") -> dict[str, Any]:
     """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
     (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
     and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
@@ -257,7 +258,9 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     call after that many steps without a final save (an interruption, for tests). `chunks`,
     `threads`: each batch in that many pieces of similar scene size on that many Python threads
     (`batch_grads`; the same gradient up to float rounding, so not a setting of the run: a
-    resumed run may use others). Returns the final meta."""
+    resumed run may use others). `ego_target`: "plan" trains the ego's modes on the search's
+    planned trajectories where the collection has them (data/search_plans.py; a resumed run keeps
+    its own). Returns the final meta."""
     tc = preset.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
@@ -274,7 +277,10 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)))
     out = Path(out)
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
+    if ego_target not in EGO_TARGETS:
+        raise ValueError(f"ego_target must be one of {', '.join(EGO_TARGETS)}, got {ego_target!r}")
     meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc), "bucket": bucket,
+            "ego_target": ego_target,
             "chunks": chunks, "chunk_threads": threads,
             "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir),
                      "fingerprint": data_fingerprint(data_dir), "store": str(store_dir or ""),
@@ -303,6 +309,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
                                                              "command": (extra_meta or {}).get("command", "?")}]
         meta["init"] = old["meta"].get("init")
         bucket = meta["bucket"] = old["meta"].get("bucket", False)
+        ego_target = meta["ego_target"] = old["meta"].get("ego_target", "logged")
         meta.update({k: old["meta"][k] for k in ("epochs_done", "wall_s", "final") if k in old["meta"]})
     elif init is not None:
         src, src_meta = checkpoint.load(init)
@@ -330,7 +337,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
                 return meta
             opt.zero_grad(set_to_none=True)
             try:
-                l, _ = batch_grads(model, tr.batch(idx), tc.kl_weight, chunks, threads)
+                l, _ = batch_grads(model, ego_targets(tr.batch(idx), ego_target), tc.kl_weight, chunks, threads)
             except FloatingPointError as e:
                 raise FloatingPointError(f"at epoch {epoch}: {e}") from None
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)

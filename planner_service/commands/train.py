@@ -9,7 +9,7 @@ from planner_service.model.config import PRESETS, VARIANTS
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
-                "route_encoder", "ego_route_frame", "no_bucket")
+                "route_encoder", "ego_route_frame", "no_bucket", "ego_target")
 """Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
 
 
@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route-encoder", action="store_true", help="the ego also attends to the route in the encoder")
     p.add_argument("--ego-route-frame", action="store_true",
                    help="the ego's modes are progress and offset along its route (ours; default: the paper's deltas)")
+    p.add_argument("--ego-target", choices=("logged", "plan"),
+                   help="what the ego's modes learn: its logged future (default), or, where the collection has "
+                        "the driver's targets (a search planner's), the trajectory the search planned")
     p.add_argument("--no-bucket", action="store_true", help="random batches (default: batches of similar scene size)")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
@@ -97,6 +100,7 @@ def main(args: argparse.Namespace) -> int:
                      progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
                      save_every=args.save_every, init=args.init, bucket=not args.no_bucket, new_data=args.new_data,
                      chunks=args.chunks or max(args.threads, 1), threads=max(args.threads, 1),
+                     ego_target=args.ego_target or "logged",
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
     except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None

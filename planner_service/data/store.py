@@ -15,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from planner_service.data.episodes import SPLITS, DataError, episode_files, episode_samples, manifest_hash, raw_payloads, read_episode
+from planner_service.data.search_plans import has_targets, read_targets
 from planner_service.model.config import FeatureConfig
 
 FORMAT = "p2dbm-samples/1"
@@ -37,13 +38,16 @@ def build_store(data_dir: Path, out: Path, fc: FeatureConfig, max_samples: dict 
             "manifest_sha256": manifest_hash(data_dir), "counts": {}}
     for split in splits:
         files = episode_files(data_dir, split)
+        with_plans = has_targets(files)  # a search driver's collection: its plans become fields too
         upper = sum(1 for f in files for _ in raw_payloads(f))
         cap = (max_samples or {}).get(split) or upper
         n, arrays = 0, None
         (out / split).mkdir(parents=True, exist_ok=True)
         bar = tqdm(total=min(cap, upper), desc=f"samples {split}", disable=not progress, unit="sample")
         for path in files:
-            for s in episode_samples(read_episode(path), fc):
+            scenes = read_episode(path)
+            targets = (read_targets(path) or [None] * len(scenes)) if with_plans else None
+            for s in episode_samples(scenes, fc, targets):
                 if arrays is None:
                     arrays = {k: np.lib.format.open_memmap(out / split / f"{k}.npy", "w+", v.dtype, (upper,) + v.shape)
                               for k, v in s.items()}
