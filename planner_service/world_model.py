@@ -5,9 +5,9 @@ ego frame of the planned scene, distances and speeds / scale_m) unless a name sa
   veh [B, A, 7]: x, y, yaw, speed, length, width, speed_limit
   delta [B, A, 4]: one 0.5 s step (dx, dy, dyaw, dspeed) in each vehicle's own current frame
 
-How the others move during a rollout is one step function (`OTHERS_STEPS`): `reactive` (the
-paper: one model pass per step on the rolled-out scene), `open_loop` (each vehicle replays its
-t = 0 forecast; the open-loop baseline) or `constant_velocity` (an ablation).
+The steps the search's rollout (planners/search/rollout.py) moves vehicles with: `advance`,
+`replay_step` (a t = 0 forecast replayed), `constant_velocity_step`; the judge of every new state
+(`Judge`: collisions with vehicles and pedestrians, off the road, the step's reward).
 """
 from __future__ import annotations
 
@@ -126,10 +126,10 @@ def offroad_m(ego_xy_m: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
 
 
 def road_tensor(scene: Any) -> torch.Tensor:
-    """The scene's valid road points as the reward reads them: [R, 6] = x_m, y_m, yaw_rad,
-    lane_width_m, speed_limit_mps, in_junction."""
+    """The scene's valid road points as the reward reads them: [R, 5] = x_m, y_m, yaw_rad,
+    lane_width_m, speed_limit_mps."""
     road = scene.road[scene.road_mask]
-    cols = [0, 1, 2, 3, ROAD_COLUMNS.index("speed_limit_mps"), ROAD_COLUMNS.index("in_junction")]
+    cols = [0, 1, 2, 3, ROAD_COLUMNS.index("speed_limit_mps")]
     return torch.as_tensor(road[:, cols].astype("float32"))
 
 
@@ -263,7 +263,7 @@ class Judge:
     state veh [B, A, 7] at step t (its time is (t + 1) * step_s): collided, and the reward."""
 
     route_xy_m: torch.Tensor  # [Q, 2]
-    road: torch.Tensor  # [R, 6] `road_tensor`
+    road: torch.Tensor  # [R, 5] `road_tensor`
     peds_m: torch.Tensor | None  # [P, 6] or None
     scale: float
     step_s: float
