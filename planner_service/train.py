@@ -160,10 +160,10 @@ def evaluate(model: P2DBM, store: Store, batch_size: int, kl_weight: float, max_
 
 
 def _plot(rows: list[dict], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # lazy: matplotlib (the planner extra; 1 s to import), only for the curve
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use
 
     ep = [r["epoch"] for r in rows]
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))

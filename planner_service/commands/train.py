@@ -2,10 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
-from planner_service.model.config import PRESETS, VARIANTS
+from planner_service.data.episodes import DataError
+from planner_service.errors import UserError
+from planner_service.model.config import PRESETS, VARIANTS, preset
+from planner_service.planners import set_torch_threads
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
@@ -47,10 +51,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _new_preset(args: argparse.Namespace):
-    import dataclasses
-
-    from planner_service.model.config import preset
-
     p = preset(args.preset or "cpu", args.variant or "multimodal", epochs=args.epochs, batch_size=args.batch_size,
                lr=args.lr)
     feats = {k: v for k, v in (("route_points", args.route_points), ("route_stride", args.route_stride)) if v is not None}
@@ -60,13 +60,8 @@ def _new_preset(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner_service.errors import UserError
-    from planner_service.planners import set_torch_threads
-
     set_torch_threads(args.threads)  # before torch loads (OMP_WAIT_POLICY: see there)
-    import torch
-
-    from planner_service.data.episodes import DataError
+    # lazy: these import torch, which must load after set_torch_threads
     from planner_service.model.checkpoint import CheckpointError
     from planner_service.train import resume_preset, train
 

@@ -7,6 +7,7 @@ hash, counts). Built once from a collection; `Store.batch` reads only the rows i
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 from typing import Iterator
@@ -23,8 +24,6 @@ FORMAT = "p2dbm-samples/1"
 
 def default_store_dir(data_dir: Path, fc: FeatureConfig) -> Path:
     """DIR/samples-<hash of the feature config>: a changed featurizer config gets a new store."""
-    import hashlib
-
     h = hashlib.sha256(json.dumps(dataclasses.asdict(fc), sort_keys=True).encode()).hexdigest()[:10]
     return Path(data_dir) / f"samples-{h}"
 
