@@ -10,7 +10,7 @@ OUT=${OUT:-results/ablations}
 SEEDS=${SEEDS:-250-259}
 SCENARIOS=cross_to_exit,onramp_short,lane_drop_zipper,onramp_then_drop,left_turn_far_stream
 row() { local out=$1 planner=$2; shift 2; [ -f "$OUT/$out/results.csv" ] && return 0
-  python -m bridge.cli eval --planners "$planner" --scenarios "$SCENARIOS" --seeds "$SEEDS" --workers 2 --inproc \
+  p2dbm eval --planners "$planner" --scenarios "$SCENARIOS" --seeds "$SEEDS" --workers 2 --inproc \
     --no-progress --planner-kw threads=1 --out "$OUT/$out" "$@"; }
 row route p2dbm_route                                            # the registered planner
 row route_open p2dbm_route --planner-kw others=open_loop         # others replay their t = 0 forecast

@@ -22,12 +22,12 @@ print(d['outcome'] + ('' if d['outcome'] == 'timeout' else ' (' + d['detail'][:8
 " "$1" 2>/dev/null || echo "no episode.json"
 }
 for p in "${planners[@]}"; do
-  python -m bridge.cli run "${ep[@]}" --planner "$p" --inproc --out "$out/run_inproc/$p" > "$out.run_inproc.$p.log" 2>&1
-  python -m bridge.cli run "${ep[@]}" --planner "$p" --timeout-s 60 --namespace "check_$p" --out "$out/run_zenoh/$p" > "$out.run_zenoh.$p.log" 2>&1
+  p2dbm run "${ep[@]}" --planner "$p" --inproc --out "$out/run_inproc/$p" > "$out.run_inproc.$p.log" 2>&1
+  p2dbm run "${ep[@]}" --planner "$p" --timeout-s 60 --namespace "check_$p" --out "$out/run_zenoh/$p" > "$out.run_zenoh.$p.log" 2>&1
 done
-python -m bridge.cli eval --planners "$list" "${grid[@]}" --inproc --out "$out/eval_inproc" > "$out.eval_inproc.log" 2>&1
-python -m bridge.cli eval --planners "$list" "${grid[@]}" --namespace check_eval --out "$out/eval_zenoh" > "$out.eval_zenoh.log" 2>&1
-python -m bridge.cli eval --planners "$list" "${grid[@]}" --backend ray --inproc --out "$out/eval_ray" > "$out.eval_ray.log" 2>&1
+p2dbm eval --planners "$list" "${grid[@]}" --inproc --out "$out/eval_inproc" > "$out.eval_inproc.log" 2>&1
+p2dbm eval --planners "$list" "${grid[@]}" --namespace check_eval --out "$out/eval_zenoh" > "$out.eval_zenoh.log" 2>&1
+p2dbm eval --planners "$list" "${grid[@]}" --backend ray --inproc --out "$out/eval_ray" > "$out.eval_ray.log" 2>&1
 {
   echo "# Every planner, every way to run it (\`bash results/benchmark/check_planners.sh\`, $(date -u +%F))"
   echo

@@ -9,6 +9,6 @@ planners=("$@")
 for p in "${planners[@]}"; do
   kw=(--planner-kw threads=1)  # torch: one thread, as in the grid
   case $p in sumo|autopilot|data_policy|pdm) kw=() ;; esac
-  python -m bridge.cli run --scenario onramp_short --seed 0 --planner "$p" --inproc --quiet "${kw[@]}" \
+  p2dbm run --scenario onramp_short --seed 0 --planner "$p" --inproc --quiet "${kw[@]}" \
     --out "runs/gif/$p" --render "results/benchmark/onramp_short_s0_$p.gif"
 done

@@ -13,8 +13,8 @@ planners=("$@")
 for p in "${planners[@]}"; do
   kw=()
   case $p in il|il_unimodal) kw=(--planner-kw threads=1) ;; esac
-  python -m bridge.cli eval --planners "$p" --scenarios all --seeds "$SEEDS" --workers 2 --inproc "${kw[@]}" \
+  p2dbm eval --planners "$p" --scenarios all --seeds "$SEEDS" --workers 2 --inproc "${kw[@]}" \
     --no-progress --out "$OUT/$p" > "$OUT/$p.log" 2>&1
   tail -1 "$OUT/$p.log"
 done
-python -m bridge.cli summarize "$OUT"/*/ --out "$OUT"
+p2dbm summarize "$OUT"/*/ --out "$OUT"

@@ -12,8 +12,8 @@ SEEDS=${SEEDS:-0-19}
 planners=("$@")
 [ ${#planners[@]} -gt 0 ] || planners=(p2dbm_route p2dbm open_loop cvae)
 for p in "${planners[@]}"; do
-  python -m bridge.cli eval --planners "$p" --scenarios all --seeds "$SEEDS" --workers 2 --inproc \
+  p2dbm eval --planners "$p" --scenarios all --seeds "$SEEDS" --workers 2 --inproc \
     --planner-kw threads=1 --no-progress --out "$OUT/$p" > "$OUT/$p.log" 2>&1
   tail -1 "$OUT/$p.log"
 done
-python -m bridge.cli summarize "$OUT"/*/ --out "$OUT"
+p2dbm summarize "$OUT"/*/ --out "$OUT"

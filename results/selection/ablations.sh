@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 OUT=${OUT:-results/selection}
 row() { local out=$1; shift; [ -f "$OUT/$out/results.csv" ] && return 0
-  python -m bridge.cli eval --planners p2dbm_route --scenarios all --seeds 100-102 --workers 2 --inproc --no-progress \
+  p2dbm eval --planners p2dbm_route --scenarios all --seeds 100-102 --workers 2 --inproc --no-progress \
     --planner-kw threads=1 --out "$OUT/$out" "$@"; }
 row route_keep                                              # the defaults
 row route_keep_cv --planner-kw others=constant_velocity     # others at constant velocity

@@ -12,7 +12,7 @@ SEEDS=${SEEDS:-100-102}
 common=(--scenarios all --seeds "$SEEDS" --workers 2 --inproc --no-progress)
 kw=(--planner-kw replan_every=5 --planner-kw samples=4 --planner-kw threads=1)
 row() { local out=$1 planner=$2; shift 2; [ -f "$OUT/$out/results.csv" ] && return 0
-  python -m bridge.cli eval --planners "$planner" "${common[@]}" --out "$OUT/$out" "$@"; }
+  p2dbm eval --planners "$planner" "${common[@]}" --out "$OUT/$out" "$@"; }
 row autopilot autopilot
 row route_ff p2dbm_route "${kw[@]}"
 row route_ff_learned p2dbm_route "${kw[@]}" --planner-kw learned_modes=true
