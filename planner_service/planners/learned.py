@@ -43,7 +43,7 @@ _LOADED_LOCK = threading.Lock()
 
 def checkpoint_path(checkpoint: str | Path | None, default: Path) -> Path:
     """The checkpoint a planner was given: `default` for None; a bare file name that is not a
-    file here is looked up among the shipped checkpoints (`checkpoint=cpu_multimodal_route.pt`)."""
+    file here is looked up among the shipped checkpoints (`checkpoint=cpu_unimodal.pt`)."""
     if not checkpoint:
         return default
     path = Path(checkpoint)
