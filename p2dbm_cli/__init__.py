@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("bridge.commands.bench", "benchmarks (transport: encode, decode, round trip over loopback)"),
     "dataset": ("planner_service.commands.dataset", "featurize a collection into the memory-mapped sample store"),
     "train": ("planner_service.commands.train", "train a forecasting checkpoint (cpu or paper preset)"),
+    "train-plant": ("planner_service.commands.train_plant", "train the PlanT baseline (object-level transformer, imitation)"),
     "forecast-eval": ("planner_service.commands.forecast_eval", "minADE/minFDE of a checkpoint vs constant velocity"),
 }
 TRANSPORT = "planner_service.transport"
