@@ -29,7 +29,7 @@ import numpy as np
 from planner_service.model.features import featurize, to_tensors
 from planner_service.planners import register
 from planner_service.planners.base import Planner
-from planner_service.planners.learned import CHECKPOINT_DIR, checkpoint_path, load_model
+from planner_service.planners.learned import CHECKPOINT_DIR, load_variant
 from planner_service.planners.p2dbm import BENCHMARK
 from planner_service.planners.search.mpc import RecedingHorizon
 from planner_service.planners.search.selection import SearchTrace, select
@@ -66,11 +66,8 @@ class CVAEPlanner(RecedingHorizon):
         reward_kw = {k: overrides.pop(k) for k in list(overrides) if k in reward_keys}
         self.cfg = CVAEConfig(**overrides)
         self.reward = replace(RewardConfig(), **reward_kw)
-        self.path = checkpoint_path(checkpoint, DEFAULT_CHECKPOINT)
-        loaded = load_model(self.path)  # read, hashed and built once per process, shared read-only
+        self.path, loaded = load_variant(checkpoint, DEFAULT_CHECKPOINT, "cvae", "cvae")
         self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
-        if self.model.cfg.variant != "cvae":
-            raise ValueError(f"{self.path}: the cvae planner needs a cvae checkpoint, got {self.model.cfg.variant}")
         self._torch = torch
         self._gen = torch.Generator().manual_seed(0)
         self._held = None

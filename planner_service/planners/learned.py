@@ -72,6 +72,16 @@ def load_model(path: str | Path) -> LoadedModel:
         return _LOADED[key]
 
 
+def load_variant(checkpoint: str | Path | None, default: Path, variant: str, planner: str) -> tuple[Path, LoadedModel]:
+    """The checkpoint a planner was given (`checkpoint_path`), loaded; ValueError naming the
+    file if its model is not the `variant` the planner needs."""
+    path = checkpoint_path(checkpoint, default)
+    loaded = load_model(path)  # read, hashed and built once per process, shared read-only
+    if loaded.model.cfg.variant != variant:
+        raise ValueError(f"{path}: the {planner} planner needs a {variant} checkpoint, got {loaded.model.cfg.variant}")
+    return path, loaded
+
+
 class ImitationPlanner(Planner):
     def __init__(self, name: str, checkpoint: str | Path | None = None):
         import torch  # torch: loaded only when a planner is built

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from planner_service.planners.learned import checkpoint_path, load_model
+from planner_service.planners.learned import load_variant
 from planner_service.planners.route_proposals import own_lane_route
 from planner_service.planners.search.candidates import Candidates, propose
 from planner_service.planners.search.config import DEFAULT_CHECKPOINT, P2DBMConfig
@@ -35,11 +35,8 @@ class P2DBMPlanner(RecedingHorizon):
         self.name = name
         self.cfg = P2DBMConfig.of(**overrides)
         self.reward = self.cfg.reward
-        self.path = checkpoint_path(checkpoint, DEFAULT_CHECKPOINT)
-        loaded = load_model(self.path)  # read, hashed and built once per process, shared read-only
+        self.path, loaded = load_variant(checkpoint, DEFAULT_CHECKPOINT, "multimodal", "p2dbm")
         self.model, self.meta, self.sha256 = loaded.model, loaded.meta, loaded.sha256
-        if self.model.cfg.variant != "multimodal":
-            raise ValueError(f"{self.path}: the p2dbm planner needs a multimodal checkpoint, got {self.model.cfg.variant}")
         self._torch = torch
         self._gen = torch.Generator().manual_seed(0)
         self.step_s = self.model.fc.step_s
