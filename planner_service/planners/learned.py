@@ -121,3 +121,12 @@ def _il(**kw: Any) -> Planner:
 @register("il_unimodal")
 def _il_unimodal(**kw: Any) -> Planner:
     return ImitationPlanner("il_unimodal", **kw)
+
+
+@register("plant")
+def _plant(**kw: Any) -> Planner:
+    """PlanT (Renz et al. 2022), the paper's sixth baseline: an object-level transformer trained
+    by imitation (planner_service/plant/); checkpoint: planner_service/checkpoints/plant.pt."""
+    from planner_service.plant.planner import make_plant  # lazy: torch, only when the planner is built
+
+    return make_plant(**kw)

@@ -9,10 +9,10 @@ cd "$(dirname "$0")/../.."
 OUT=${OUT:-results/benchmark}
 SEEDS=${SEEDS:-0-19}
 planners=("$@")
-[ ${#planners[@]} -gt 0 ] || planners=(pdm autopilot data_policy sumo il_unimodal il)
+[ ${#planners[@]} -gt 0 ] || planners=(pdm autopilot data_policy sumo il_unimodal il plant)
 for p in "${planners[@]}"; do
   kw=()
-  case $p in il|il_unimodal) kw=(--planner-kw threads=1) ;; esac
+  case $p in il|il_unimodal|plant) kw=(--planner-kw threads=1) ;; esac
   p2dbm eval --planners "$p" --scenarios all --seeds "$SEEDS" --workers 2 --inproc "${kw[@]}" \
     --no-progress --out "$OUT/$p" > "$OUT/$p.log" 2>&1
   tail -1 "$OUT/$p.log"
