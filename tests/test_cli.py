@@ -83,6 +83,9 @@ CASES = [
     (["train", "--data", "/nope", "--out", "/tmp/p2dbm-cli-test.pt"], "/nope/train does not exist"),
     (["forecast-eval", "--checkpoint", "/nope.pt", "--data", "/nope"], "/nope.pt not found"),
     (["forecast-eval", "--checkpoint", CKPT, "--data", "/nope"], "does not exist"),
+    (["train-plant", "--data", "/nope", "--out", "/tmp/p2dbm-cli-test.pt"], "/nope is not a directory"),
+    (["train-plant", "--data", "/nope", "--out", "/tmp/p2dbm-cli-test.pt", "--epochs", "0"], "--epochs"),
+    (["train", "--data", "/nope", "--out", "/tmp/p2dbm-cli-test.pt", "--ego-target", "oracle"], "--ego-target"),
 ]
 
 def _run(argv: list[str], tmp_path) -> subprocess.CompletedProcess:
@@ -101,7 +104,7 @@ def _check(out: subprocess.CompletedProcess, needle: str) -> None:
 
 @pytest.mark.parametrize("argv,needle", CASES, ids=[" ".join(a) or "-" for a, _ in CASES])
 def test_a_user_mistake_is_one_line_and_exit_2(argv, needle, tmp_path):
-    if argv[0] in ("train", "forecast-eval"):
+    if argv[0] in ("train", "train-plant", "forecast-eval"):
         pytest.importorskip("torch")
     if argv[0] in ("replay",) and len(argv) > 1 and argv[1] == "README.md":
         argv = ["replay", str(ROOT / "README.md"), *argv[2:]]
