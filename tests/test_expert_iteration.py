@@ -118,3 +118,17 @@ def test_training_on_the_plans_moves_the_most_likely_ego_mode_to_the_demonstrato
     assert on_plan < 0.5 * on_logged, (on_plan, on_logged)
     assert on_plan < 0.25 * before, (on_plan, before)
     assert read_targets(sorted((root / "train").glob("*.scenes"))[0]) is not None
+
+
+def test_il_speed_step_takes_the_modes_later_speed():
+    """il's target speed from a later step of the most likely mode (speed_step); out of range: one error."""
+    from fixtures.scenes import recorded_scenes
+    from planner_service import planners
+
+    scene = next(iter(recorded_scenes().values()))[0]
+    t0, t2 = (planners.make("il", speed_step=k).plan(scene) for k in (0, 2))
+    assert (t0.x_m, t0.y_m) == (t2.x_m, t2.y_m) and t0.plan.tolist() == t2.plan.tolist()
+    assert t0.speed_mps == pytest.approx(max(float(t0.plan[0, 3]), 0.0), rel=1e-6)
+    assert t2.speed_mps == pytest.approx(max(float(t2.plan[2, 3]), 0.0), rel=1e-6)
+    with pytest.raises(ValueError, match="speed_step"):
+        planners.make("il", speed_step=8)

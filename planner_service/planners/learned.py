@@ -83,7 +83,14 @@ def load_variant(checkpoint: str | Path | None, default: Path, variant: str, pla
 
 
 class ImitationPlanner(Planner):
-    def __init__(self, name: str, checkpoint: str | Path | None = None):
+    """The most likely ego mode, one pass a tick: its first waypoint (0.5 s ahead) is the target.
+    `speed_step`: the mode's step whose speed is the target speed (0 = at 0.5 s, the default;
+    1 = at 1 s, ...): a mode that pulls away from a standstill is slow at its first step."""
+
+    def __init__(self, name: str, checkpoint: str | Path | None = None, speed_step: int = 0):
+        if not 0 <= int(speed_step) < 8:
+            raise ValueError(f"speed_step must be in 0..7 (a step of the 8-step horizon), got {speed_step}")
+        self.speed_step = int(speed_step)
         import torch  # torch: loaded only when a planner is built
 
         self.name = name
@@ -107,7 +114,8 @@ class ImitationPlanner(Planner):
         traj = pred.mean[0, 0, k].double().numpy()  # [H, 4] in the ego frame (ego = vehicle 0)
         v0 = scene.ego_speed_mps
         plan = np.stack([traj[:, 0] * scale, traj[:, 1] * scale, traj[:, 2], v0 + traj[:, 3] * scale], 1)
-        x, y, yaw, speed = plan[0]
+        x, y, yaw, _ = plan[0]
+        speed = plan[min(self.speed_step, len(plan) - 1), 3]
         return Target(scene.run_id, scene.seq, float(x), float(y), float(yaw), float(max(speed, 0.0)), mode=k,
                       mode_values=logits.softmax(-1).numpy().astype(np.float32), plan=plan.astype(np.float32),
                       compute_ms=(time.perf_counter() - t0) * 1e3)
