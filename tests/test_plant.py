@@ -115,7 +115,7 @@ def test_train_plant_writes_checkpoint_curve_and_resumes_exactly(collection, tra
 def test_cli_errors_are_one_line(tmp_path):
     for args, what in ((["--data", str(tmp_path / "none"), "--out", str(tmp_path / "x.pt")], "not a directory"),
                        (["--data", str(tmp_path), "--out", str(tmp_path / "x.pt"), "--resume"], "not found")):
-        r = subprocess.run([sys.executable, "-m", "planner_service.plant.train", *args], capture_output=True,
+        r = subprocess.run([sys.executable, "-m", "p2dbm_cli", "train-plant", *args], capture_output=True,
                            text=True, timeout=120)
         assert r.returncode == 2 and what in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 

@@ -1,3 +1,3 @@
 """PlanT (Renz et al. 2022), the paper's sixth baseline: `model` (the network and its
-checkpoints), `train` (imitation on the sample store; `python -m planner_service.plant.train`),
+checkpoints), `train` (imitation on the sample store; `p2dbm train-plant`),
 `planner` (`PlanTPlanner`, `make_plant`). torch is imported by these modules, not by this one."""

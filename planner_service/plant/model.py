@@ -145,13 +145,13 @@ def read_blob(path: Path, data: bytes | None = None) -> dict:
     path = Path(path)
     if data is None and not path.is_file():
         raise CheckpointError(f"PlanT checkpoint {path} not found: train one with "
-                              f"`python -m planner_service.plant.train --data DIR --out {path}`")
+                              f"`p2dbm train-plant --data DIR --out {path}`")
     try:
         blob = torch.load(path if data is None else io.BytesIO(data), map_location="cpu", weights_only=True)
         blob["meta"] = json.loads(blob["meta_json"])
     except Exception as e:  # torch/pickle/json/key errors all mean the same to a user
         raise CheckpointError(f"checkpoint {path} is corrupt ({type(e).__name__}: {str(e)[:120]}); "
-                              "retrain it with `python -m planner_service.plant.train`") from None
+                              "retrain it with `p2dbm train-plant`") from None
     if blob["meta"].get("kind") != KIND:
         raise CheckpointError(f"checkpoint {path} is not a PlanT checkpoint (a P2DBM one? those load with "
                               "the p2dbm and il planners)")

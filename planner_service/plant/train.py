@@ -4,17 +4,15 @@ gradient clipping and a cosine schedule (PlanT's optimiser: lr 1e-4, betas (0.9,
 0.1, clip 1.0, batch 32, 50 epochs). Per epoch: validation ADE/FDE of the ego in metres to
 OUT.csv and OUT.png, and the checkpoint (with the optimiser, so `--resume` continues).
 
-    python -m planner_service.plant.train --data DIR --out X.pt --epochs N
+    p2dbm train-plant --data DIR --out X.pt --epochs N
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import math
-import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -206,38 +204,3 @@ def train_plant(data: Path | str, out_ckpt: Path | str, epochs: int = 50, batch_
         if progress:
             tqdm.write(f"epoch {epoch}: " + " ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
     return {**meta, "epochs_this_call": len(todo)}
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m planner_service.plant.train", description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, required=True, help="a `p2dbm collect` directory or a sample store")
-    ap.add_argument("--out", type=Path, required=True, help="checkpoint; OUT.csv and OUT.png beside it")
-    ap.add_argument("--epochs", type=int, default=50, help="epochs in all (with --resume: the new total)")
-    ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=1e-4, help="peak learning rate (cosine to zero)")
-    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (0: torch's default)")
-    ap.add_argument("--max-samples", type=int, help="at most N training samples (a seeded random subset)")
-    ap.add_argument("--resume", action="store_true", help="continue the run saved in --out")
-    ap.add_argument("--val-batches", type=int, help="validation batches per epoch (default: all)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
-    command = "python -m planner_service.plant.train " + " ".join(sys.argv[1:] if argv is None else argv)
-    try:
-        meta = train_plant(args.data, args.out, args.epochs, args.batch_size, args.lr, args.threads,
-                           args.max_samples, args.resume, seed=args.seed, val_batches=args.val_batches,
-                           progress=not args.no_progress, command=command)
-    except (DataError, CheckpointError, ValueError) as e:
-        print(f"{ap.prog}: error: {e}", file=sys.stderr)
-        return 2
-    f = meta.get("final")
-    if not meta["epochs_this_call"]:
-        print(f"{args.out}: all {meta['epochs_done']} epochs already done; pass a larger --epochs to train on")
-    else:
-        print(f"wrote {args.out} ({meta['params']:,} params, {meta['epochs_done']} epochs): "
-              f"val ego ADE {f['ade_m']:.2f} m, FDE {f['fde_m']:.2f} m")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
