@@ -11,14 +11,27 @@
     at most one request is in flight, so a slow planner never builds a backlog. The first
     target of a run is always waited for (there is nothing to fall back on).
   No reply (the instance died) or a timeout (it hung): fail over to another alive instance of
-  the same name, else raise `PlannerUnavailable` (the episode ends `planner_unavailable`).
-- `spawn_planner`: start `p2dbm serve` as a subprocess (never a fork: a forked zenoh session hangs).
+  the same name; if none is left and the run may spawn, start one of its own (counted as a
+  failover and in `respawns`); else raise `PlannerUnavailable` (the episode ends
+  `planner_unavailable`). Each run sends its scenes under a run id of its own (the episode's,
+  plus a suffix), so two runs of one scenario and seed never share a planner's per-run state.
+- `SpawnedPlanner`: `p2dbm serve` as a subprocess (never a fork: a forked zenoh session hangs).
+
+Many runs, one machine: a spawned planner is shared. It joins the topology as a process of
+its own (not through its spawner's session) and serves whoever finds it; every run holds a
+`UserToken` on the planner name from before it looks for one until it ends, and the spawner
+holds one until it lets go. At the end of its run, the spawner stops the planner only if no
+other client's token is alive; otherwise it leaves it, and the planner stops by itself once
+the last token of its name is gone (`p2dbm serve --exit-when-unused`, planner_service.service).
+So no run loses its planner because another run ended, and no spawned planner outlives its
+users for long, even if its spawner was killed.
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -27,9 +40,10 @@ import sys
 import tempfile
 import threading
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import zenoh
@@ -41,6 +55,37 @@ from planner_service.planners.base import PlannerUnavailable, file_sha256
 
 class PlannerError(RuntimeError):
     """The planner rejected the scene or sent a malformed target: a bug or a version mismatch."""
+
+
+SPAWNED_UNUSED_S = 2.0
+"""A spawned planner stops this long after the last client of its name let go."""
+MAX_RESPAWNS = 2
+"""A run starts at most this many planners of its own when every instance of its name is gone."""
+
+
+class UserToken:
+    """A liveliness token saying "a client of planner `name` is here" (see the module docstring)."""
+
+    def __init__(self, session: Any, namespace: str, name: str):
+        self.id = uuid.uuid4().hex[:12]
+        self._token = session.liveliness().declare_token(wire.user_key(namespace, name, self.id))
+
+    def close(self) -> None:
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001 (the session is already closed: the token went with it)
+                pass
+            self._token = None
+
+
+def users(session: Any, namespace: str, name: str, timeout_s: float = 1.0) -> set[str]:
+    """The ids of the clients of planner `name` alive now (their UserTokens)."""
+    out = set()
+    for r in session.liveliness().get(wire.user_pattern(namespace, name), timeout=timeout_s):
+        if r.ok is not None:
+            out.add(str(r.ok.key_expr).rpartition("/")[2])
+    return out
 
 
 class Discovery:
@@ -134,19 +179,22 @@ class RemotePlanner:
 
     def __init__(self, session: Any, discovery: Discovery, name: str, namespace: str,
                  timeout_s: float = 10.0, realtime: bool = False, deadline_s: float = 0.1,
-                 spawned: "SpawnedPlanner | None" = None, first_timeout_s: float | None = None):
+                 spawned: "SpawnedPlanner | None" = None, first_timeout_s: float | None = None,
+                 respawn: "Callable[[], SpawnedPlanner] | None" = None, user: UserToken | None = None):
         self.session, self.discovery = session, discovery
         self.name, self.namespace = name, namespace
         self.timeout_s, self.realtime, self.deadline_s = timeout_s, realtime, deadline_s
         self.first_timeout_s = max(timeout_s, first_timeout_s if first_timeout_s is not None else timeout_s)
-        self.spawned = spawned
-        self.run_id, self.seed = "", 0
+        self.spawned: list[SpawnedPlanner] = [spawned] if spawned is not None else []
+        self._respawn, self._user = respawn, user
+        self._suffix = uuid.uuid4().hex[:8]
+        self.run_id, self.seed, self.wire_run_id = "", 0, ""
         self._current: str | None = None
         self._answered: set[str] = set()
         self._failed: set[str] = set()
         self._rtts_ms: list[float] = []
         self._request_ms_max = 0.0
-        self._counts = {"requests": 0, "failovers": 0, "deadline_misses": 0, "late_replies": 0}
+        self._counts = {"requests": 0, "failovers": 0, "respawns": 0, "deadline_misses": 0, "late_replies": 0}
         self._used: list[str] = []
         self._infos: dict[str, dict] = {}
         self._pool = cf.ThreadPoolExecutor(1, thread_name_prefix="plan-request") if realtime else None
@@ -155,6 +203,7 @@ class RemotePlanner:
 
     def reset(self, run_id: str, seed: int) -> None:
         self.run_id, self.seed = run_id, seed
+        self.wire_run_id = f"{run_id}~{self._suffix}"  # this run's own, on the planner's side
         self._last, self._pending = None, None
         self._answered.clear()
 
@@ -163,6 +212,10 @@ class RemotePlanner:
         alive = [i for i in self.discovery.instances(self.name) if i not in self._failed]
         if self._current in alive:
             return self._current  # type: ignore[return-value]
+        if not alive and self._respawn is not None and self._counts["respawns"] < MAX_RESPAWNS:
+            self._counts["respawns"] += 1  # every instance of the name is gone: start one of our own
+            self.spawned.append(self._respawn())
+            alive = [i for i in self.discovery.instances(self.name) if i not in self._failed]
         if not alive:
             seen = ", ".join(f"{n}/{i}" for n, i in self.discovery.alive()
                              if (n, i) not in {(self.name, f) for f in self._failed}) or "none"
@@ -219,19 +272,22 @@ class RemotePlanner:
     # ---- the Planner interface -----------------------------------------------------
     def plan(self, scene: wire.Scene) -> wire.Target:
         self._counts["requests"] += 1
-        payload = wire.encode_scene(scene)
+        run_id = self.wire_run_id or scene.run_id
+        payload = wire.encode_scene(dataclasses.replace(scene, run_id=run_id) if run_id != scene.run_id else scene)
         if not self.realtime:
-            return self._request(payload, scene.seq, scene.run_id)
-        return self._plan_realtime(scene, payload)
+            target = self._request(payload, scene.seq, run_id)
+        else:
+            target = self._plan_realtime(scene, payload, run_id)
+        return target if target.run_id == scene.run_id else dataclasses.replace(target, run_id=scene.run_id)
 
-    def _plan_realtime(self, scene: wire.Scene, payload: bytes) -> wire.Target:
+    def _plan_realtime(self, scene: wire.Scene, payload: bytes, run_id: str) -> wire.Target:
         pending = self._pending
         if pending is not None and pending.done():
             self._pending = None
             self._last = pending.result()  # raises PlannerUnavailable / PlannerError of that request
             self._counts["late_replies"] += 1
         if self._pending is None:
-            self._pending = self._pool.submit(self._request, payload, scene.seq, scene.run_id)  # type: ignore[union-attr]
+            self._pending = self._pool.submit(self._request, payload, scene.seq, run_id)  # type: ignore[union-attr]
         if self._last is None:  # the first target of a run: wait for it (bounded by the get timeouts)
             target = self._pending.result()
         else:
@@ -280,7 +336,7 @@ class RemotePlanner:
             "deadline_ms": round(self.deadline_s * 1e3, 3) if self.realtime else None,
             "timeout_s": self.timeout_s, "first_timeout_s": self.first_timeout_s,
             "instances_used": list(dict.fromkeys(self._used)),
-            "spawned_planner": self.spawned is not None, **self._counts,
+            "spawned_planner": bool(self.spawned), **self._counts,
             "rtt_ms_p50": round(float(np.percentile(rtt, 50)), 3),
             "rtt_ms_p99": round(float(np.percentile(rtt, 99)), 3),
             "rtt_ms_max": round(float(rtt.max()), 3),
@@ -290,21 +346,34 @@ class RemotePlanner:
     def close(self) -> None:
         if self._pool is not None:  # a pending get ends when the session closes: do not wait for it
             self._pool.shutdown(wait=False, cancel_futures=True)
-        if self.spawned is not None:
-            self.spawned.stop()
-            self.spawned = None
+        mine = {self._user.id} if self._user is not None else set()
+        if self._user is not None:
+            self._user.close()
+        for child in self.spawned:
+            child.stop(ignore=mine)
+        self.spawned = []
 
 
 class SpawnedPlanner:
-    """A `p2dbm serve` subprocess started by the bridge, stopped (SIGTERM, then SIGKILL) at the end."""
+    """A `p2dbm serve` subprocess started by the bridge, shared with every run that finds it.
 
-    def __init__(self, planner: str, namespace: str, connect: str, extra: list[str] | tuple[str, ...] = ()):
+    It joins the topology on its own (`child_topology`), in a session and process group of its
+    own (a Ctrl-C or the end of its spawner does not reach it), under an instance id chosen
+    here, with `--exit-when-unused`. The spawner holds a UserToken on the name until `stop`."""
+
+    def __init__(self, planner: str, namespace: str, connect: str | list[str], extra: list[str] | tuple[str, ...] = (),
+                 session: Any = None):
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+        self.planner, self.namespace, self.instance = planner, namespace, uuid.uuid4().hex[:8]
+        self.session = session
+        self.hold = UserToken(session, namespace, planner) if session is not None else None
         self.log = tempfile.NamedTemporaryFile("w+", prefix=f"p2dbm-serve-{planner}-", suffix=".log", delete=False)
+        topology = ["--connect", connect] if isinstance(connect, str) else list(connect)
         cmd = [sys.executable, "-m", "p2dbm_cli", "serve", "--planner", planner, "--namespace", namespace,
-               "--connect", connect, *extra]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, env=env)
+               "--instance", self.instance, "--exit-when-unused", f"{SPAWNED_UNUSED_S:g}", *topology, *extra]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, env=env,
+                                     start_new_session=True)
 
     def failure(self) -> str | None:
         """None while running; else a one-line reason from its log."""
@@ -315,7 +384,24 @@ class SpawnedPlanner:
         lines = [ln.strip() for ln in Path(self.log.name).read_text(errors="replace").splitlines() if ln.strip()]
         return f"exited with code {code}: {lines[-1] if lines else 'no output'} (log: {self.log.name})"
 
-    def stop(self, grace_s: float = 2.0) -> None:
+    def stop(self, grace_s: float = 2.0, ignore: set[str] = frozenset()) -> None:  # type: ignore[assignment]
+        """Let go: stop the planner (SIGTERM, then SIGKILL) unless a client other than this
+        process (`ignore`: its own run's token) still holds its name; then leave it running:
+        it stops by itself once they are done."""
+        mine = set(ignore) | ({self.hold.id} if self.hold is not None else set())
+        if self.hold is not None:
+            self.hold.close()
+            self.hold = None
+        if self.proc.poll() is None and self.session is not None:
+            try:
+                others = users(self.session, self.namespace, self.planner) - mine
+            except Exception:  # noqa: BLE001 (the session is gone: nobody can be asked, so stop it)
+                others = set()
+            if others:
+                if not self.log.closed:  # its output goes on to a file nobody reads: unlink it now
+                    self.log.close()
+                    os.unlink(self.log.name)
+                return
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -334,11 +420,47 @@ def registered(name: str) -> bool:
     return name in planners.names()
 
 
-def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str, connect: str,
+def child_topology(endpoints: "transport.Endpoints | str") -> list[str]:
+    """The `p2dbm serve` flags that make a spawned planner a process of the spawner's topology
+    in its own right, reachable by the others when the spawner is gone: the local topology for a
+    local spawner, the same routers for a client, a loopback listener linked to the spawner's
+    endpoints for a peer. A bare endpoint (an older caller): local if it is a local slot."""
+    if isinstance(endpoints, str):
+        return [] if endpoints in transport.local_slots() else ["--connect", endpoints]
+    if endpoints.local:
+        return []
+    if endpoints.mode == "client":
+        return [a for e in endpoints.connect for a in ("--connect", e)]
+    linked = [e.replace("0.0.0.0", "127.0.0.1") for e in endpoints.listen + endpoints.connect]
+    return ["--listen", f"tcp/127.0.0.1:{transport.free_port()}", *(a for e in linked for a in ("--connect", e))]
+
+
+def spawn_planner(session: Any, discovery: Discovery, name: str, namespace: str,
+                  endpoints: "transport.Endpoints | str", serve_args: list[str] | tuple[str, ...] = (),
+                  spawn_timeout_s: float = 60.0) -> SpawnedPlanner:
+    """Start `p2dbm serve --planner name` and wait until that instance is alive; PlannerUnavailable
+    (one line) if it exits or does not come up within spawn_timeout_s."""
+    child = SpawnedPlanner(name, namespace, child_topology(endpoints), serve_args, session=session)
+    deadline = time.monotonic() + spawn_timeout_s
+    while time.monotonic() < deadline:
+        discovery.wait_for(name, 0.1)
+        if child.instance in discovery.instances(name):
+            return child
+        reason = child.failure()
+        if reason:
+            child.stop()
+            raise PlannerUnavailable(f"spawned planner {name!r} {reason}")
+        time.sleep(0.05)
+    child.stop()
+    raise PlannerUnavailable(f"spawned planner {name!r} did not come up within {spawn_timeout_s:g} s")
+
+
+def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str, connect: "str | transport.Endpoints",
                   spawn: bool = True, discover_s: float | None = None, spawn_timeout_s: float = 60.0,
                   serve_args: list[str] | tuple[str, ...] = ()) -> SpawnedPlanner | None:
     """Wait for an alive `name`; if none and `spawn` and `name` is a registered planner, start
-    one (returned, for the caller to stop). Call discovery.settle first.
+    one (returned, for the caller to `stop`). Call discovery.settle first. connect: the
+    spawner's Endpoints (or one endpoint of it), see child_topology.
 
     discover_s: how long to look before spawning (default 0.5 s) or refusing (default 5 s with
     `--no-spawn`, 2 s for a name that is not a registered planner). Raises PlannerUnavailable
@@ -356,16 +478,7 @@ def find_or_spawn(session: Any, discovery: Discovery, name: str, namespace: str,
                                  f"(alive: {seen}), and {name!r} is not a planner this installation can start "
                                  f"({', '.join(planners.names())}); start it with "
                                  f"`p2dbm serve --planner PLANNER --name {name}`")
-    child = SpawnedPlanner(name, namespace, connect, serve_args)
-    deadline = time.monotonic() + spawn_timeout_s
-    while time.monotonic() < deadline:
-        if discovery.wait_for(name, 0.1):
-            return child
-        reason = child.failure()
-        if reason:
-            raise PlannerUnavailable(f"spawned planner {name!r} {reason}")
-    child.stop()
-    raise PlannerUnavailable(f"spawned planner {name!r} did not come up within {spawn_timeout_s:g} s")
+    return spawn_planner(session, discovery, name, namespace, connect, serve_args, spawn_timeout_s)
 
 
 # ---- `p2dbm run` without --inproc (called by bridge/commands/run.py) ----------------------------
@@ -473,15 +586,24 @@ def _check_running(planner: RemotePlanner, cfg: ClientConfig) -> None:
 
 @contextlib.contextmanager
 def open_remote_planner(cfg: ClientConfig, link: Link) -> Iterator[RemotePlanner]:
-    """A RemotePlanner for `p2dbm run` (spawning `p2dbm serve` if none is alive); stops a
-    spawned planner after. PlannerUnavailable (one line) if there is none to use."""
-    link.discovery.settle(link.session, link.endpoints)
-    spawned = find_or_spawn(link.session, link.discovery, cfg.planner, link.namespace,
-                            link.endpoints.reachable, spawn=cfg.spawn, discover_s=cfg.discover_s,
-                            serve_args=cfg.serve_args())
+    """A RemotePlanner for `p2dbm run` (spawning `p2dbm serve` if none is alive); lets go of a
+    spawned planner after (SpawnedPlanner.stop). PlannerUnavailable (one line) if there is none to use."""
+    user = UserToken(link.session, link.namespace, cfg.planner)  # before looking: what we find stays
+    try:
+        link.discovery.settle(link.session, link.endpoints)
+        spawned = find_or_spawn(link.session, link.discovery, cfg.planner, link.namespace,
+                                link.endpoints, spawn=cfg.spawn, discover_s=cfg.discover_s,
+                                serve_args=cfg.serve_args())
+    except BaseException:
+        user.close()
+        raise
+    respawn = None
+    if cfg.spawn and registered(cfg.planner):
+        respawn = functools.partial(spawn_planner, link.session, link.discovery, cfg.planner, link.namespace,
+                                    link.endpoints, cfg.serve_args())
     planner = RemotePlanner(link.session, link.discovery, cfg.planner, link.namespace,
                             timeout_s=cfg.timeout_s, realtime=cfg.realtime, deadline_s=cfg.deadline_s,
-                            spawned=spawned, first_timeout_s=cfg.first_timeout_s)
+                            spawned=spawned, first_timeout_s=cfg.first_timeout_s, respawn=respawn, user=user)
     try:
         if spawned is None:
             _check_running(planner, cfg)

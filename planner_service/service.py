@@ -18,6 +18,14 @@ within `INLINE_PLAN_MS`: it is planned on the receive thread, without the hand-o
 trip). One slower answer sends the run back to the workers. The callback keeps a Python thread
 state on each zenoh thread it runs on (`transport.keep_thread_state`). The liveliness token is
 declared last and withdrawn first.
+
+Lifetime (`exit_when_unused_s`, set for the planners that `p2dbm run` and `p2dbm eval` spawn):
+every client of a planner name holds a liveliness token `<ns>/alive/user/<name>/<id>` while
+it may send requests (a run from before it looks for a planner until it ends; the process
+that spawned the service until it lets go). Such a service stops by itself once no token of
+its name has been alive for `exit_when_unused_s` (`UNUSED_GRACE_S` after its start if none
+ever came): it outlives every run that uses it, whoever started it, and it never outlives
+them all for long, even when the process that spawned it was killed.
 """
 from __future__ import annotations
 
@@ -44,6 +52,8 @@ INLINE_AFTER = 32
 """After this many fast answers in a row, a run's next scenes are planned on zenoh's receive
 thread (see the module docstring); a planner that is slow once in more than this many calls
 (e.g. one that replans every 50th scene) may hold that thread for one plan."""
+UNUSED_GRACE_S = 10.0
+"""With exit_when_unused_s: how long a service that has not yet seen a user waits for one."""
 
 
 @dataclass
@@ -62,7 +72,7 @@ class PlannerService:
     def __init__(self, planner: str, name: str | None = None, namespace: str = wire.DEFAULT_NAMESPACE,
                  checkpoint: str | None = None, workers: int = 2, max_runs: int = 64,
                  planner_kw: dict[str, Any] | None = None,
-                 queue_size: int = 64, instance: str | None = None):
+                 queue_size: int = 64, instance: str | None = None, exit_when_unused_s: float | None = None):
         self.planner_name = planner
         self.name = wire.check_chunk(name or planner, "planner name")
         self.namespace = wire.check_namespace(namespace)
@@ -89,6 +99,10 @@ class PlannerService:
         self.counts = collections.Counter()
         self._counts_lock = threading.Lock()
         self.started_unix = time.time()
+        self.exit_when_unused_s = exit_when_unused_s
+        self._users: set[str] = set()
+        self._unused_since = time.monotonic()
+        self._seen_user = False
 
     # ---- the pure part -------------------------------------------------------------
     def _count(self, key: str) -> None:
@@ -108,6 +122,7 @@ class PlannerService:
             "schemas": {"request": wire.SCENE_SCHEMA, "reply": wire.TARGET_SCHEMA, "error": wire.ERROR_SCHEMA},
             "config": cfg, "workers": self.workers, "host": socket.gethostname(), "pid": os.getpid(),
             "started_unix": round(self.started_unix, 3), "runs": len(self._runs),
+            "exit_when_unused_s": self.exit_when_unused_s, "users": len(self._users),
             "requests": counts["requests"], "errors": counts["errors"], "answered_inline": counts["inline"],
         }
 
@@ -197,8 +212,34 @@ class PlannerService:
             t = threading.Thread(target=self._work, name=f"plan-worker-{i}", daemon=True)
             t.start()
             self._threads.append(t)
+        if self.exit_when_unused_s is not None:
+            self._unused_since = time.monotonic()
+            self._entities.append(session.liveliness().declare_subscriber(
+                wire.user_pattern(self.namespace, self.name), self._on_user, history=True))
         # announce only once the queryables answer
         self._token = session.liveliness().declare_token(wire.alive_key(self.namespace, self.name, self.instance))
+
+    def _on_user(self, sample: Any) -> None:  # zenoh callback thread: Python state only
+        user = str(sample.key_expr).rpartition("/")[2]
+        with self._counts_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._users.add(user)
+                self._seen_user = True
+            else:
+                self._users.discard(user)
+                if not self._users:
+                    self._unused_since = time.monotonic()
+
+    def unused(self) -> bool:
+        """With exit_when_unused_s: no client of this name has held a token for that long
+        (UNUSED_GRACE_S at the start); always False without it."""
+        if self.exit_when_unused_s is None:
+            return False
+        with self._counts_lock:
+            if self._users:
+                return False
+            grace = self.exit_when_unused_s if self._seen_user else max(self.exit_when_unused_s, UNUSED_GRACE_S)
+            return time.monotonic() - self._unused_since >= grace
 
     def stop(self, join_s: float = 0.5) -> None:
         """Withdraw the token, stop the workers, undeclare; the caller closes the session."""

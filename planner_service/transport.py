@@ -11,6 +11,13 @@ Topologies (see README "Topology"):
 - **--connect ENDPOINT** alone (repeatable, e.g. `tcp/router-host:7447`): client mode behind a
   Zenoh router (`zenohd`, the eclipse/zenoh image): many machines, no peer mesh.
 
+Security (README "Topology"): `--zenoh-config FILE`, a Zenoh configuration as `zenohd` takes
+it (JSON5), is the base of every session the process opens, and of the sessions of the
+processes it starts (a spawned planner, an eval worker: `ZENOH_CONFIG_ENV` carries it): TLS
+and mutual TLS (`transport/link/tls/...` with `tls/HOST:PORT` endpoints), user/password
+authentication (`transport/auth/usrpwd/...`), access control. Mode and endpoints always come
+from the flags; any other key the file sets wins over ours (`make_config`).
+
 A hung peer (SIGSTOP) is dropped after the link lease (`LEASE_MS`): its liveliness tokens
 disappear and queries waiting on it end with no reply. `close_session` never blocks for more
 than `CLOSE_TIMEOUT_S` (zenoh's own close waits up to ~10 s on a hung peer).
@@ -50,6 +57,11 @@ CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_f
 CLIENT_CONNECT_TIMEOUT_MS = 5000
 """A client retries its router this long before failing (routers may start after clients)."""
 CLOSE_TIMEOUT_S = 0.5
+ZENOH_CONFIG_ENV = "P2DBM_ZENOH_CONFIG"
+"""Environment variable: the Zenoh configuration file every session is built on (--zenoh-config
+sets it for the process and its children)."""
+FLAG_KEYS = ("mode", "listen/endpoints", "connect/endpoints")
+"""Config keys that only --listen/--connect set: a configuration file's values for them are replaced."""
 SETTLE_S = 1.5
 """How long `wait_connected` waits for the links to the processes already listening."""
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
@@ -64,6 +76,7 @@ class Endpoints:
     mode: str
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
+    local: bool = False  # the local topology (no --listen, no --connect)
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -118,8 +131,27 @@ def _listening(endpoint: str) -> bool:
         return False
 
 
+def _zerror(e: Exception) -> str:
+    """zenoh's message without its source location and on one line."""
+    return " ".join(str(e).split(" at /")[0].split())
+
+
+def base_config() -> Any:
+    """The configuration file of $P2DBM_ZENOH_CONFIG, or zenoh's defaults; ValueError (one line)
+    if it cannot be read."""
+    path = os.environ.get(ZENOH_CONFIG_ENV, "")
+    if not path:
+        return zenoh.Config()
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as e:
+        raise ValueError(f"--zenoh-config {path}: {_zerror(e)}") from None
+
+
 def make_config(ep: Endpoints, lease_ms: int = LEASE_MS) -> Any:
-    conf = zenoh.Config()
+    """Our settings for `ep` over the configuration file's (base_config): the file keeps every
+    key it sets but mode and endpoints (FLAG_KEYS)."""
+    conf, default = base_config(), zenoh.Config()
     values: dict[str, Any] = {
         "mode": ep.mode,
         "listen/endpoints": list(ep.listen),
@@ -135,7 +167,8 @@ def make_config(ep: Endpoints, lease_ms: int = LEASE_MS) -> Any:
         values["scouting/delay"] = 0
         values["connect/retry"] = CONNECT_RETRY
     for key, value in values.items():
-        conf.insert_json5(key, json.dumps(value))
+        if key in FLAG_KEYS or conf.get_json(key) == default.get_json(key):
+            conf.insert_json5(key, json.dumps(value))
     return conf
 
 
@@ -151,15 +184,19 @@ def open_session(listen: list[str] | tuple[str, ...] = (), connect: list[str] | 
         candidates = [Endpoints("peer", listen, connect)]
     else:  # local: the first free slot, connected to every other slot
         slots = local_slots()
-        candidates = [Endpoints("peer", (s,), tuple(x for x in slots if x != s)) for s in slots]
-        candidates.append(Endpoints("peer", (f"tcp/127.0.0.1:{free_port()}",), tuple(slots)))
+        candidates = [Endpoints("peer", (s,), tuple(x for x in slots if x != s), local=True) for s in slots]
+        candidates.append(Endpoints("peer", (f"tcp/127.0.0.1:{free_port()}",), tuple(slots), local=True))
     error = ""
     for ep in candidates:
         try:
             return zenoh.open(make_config(ep)), ep
         except zenoh.ZError as e:
-            error = str(e).split(" at /")[0]
-    raise ConnectionError(f"cannot open a Zenoh session ({error})")
+            error = _zerror(e)
+    hint = ""
+    if "Unable to connect" in error:
+        hint = ("; nothing answered there, or it refused this process: a planner or router that asks for TLS "
+                "or a user/password needs --zenoh-config with them")
+    raise ConnectionError(f"cannot open a Zenoh session ({error}){hint}")
 
 
 def wait_connected(session: Any, ep: Endpoints, timeout_s: float = SETTLE_S) -> int:
@@ -251,10 +288,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "with --listen: a peer to link to")
     g.add_argument("--namespace", default=DEFAULT_NAMESPACE, metavar="NS", type=_namespace_arg,
                    help=f"key prefix, so parallel setups never cross (default {DEFAULT_NAMESPACE})")
+    g.add_argument("--zenoh-config", default=os.environ.get(ZENOH_CONFIG_ENV) or None, metavar="FILE.json5",
+                   help="a Zenoh configuration (JSON5, as zenohd takes) for TLS, mutual TLS, user/password "
+                        f"authentication or access control; also for the processes this one starts (default ${ZENOH_CONFIG_ENV})")
 
 
 def check_args(args: argparse.Namespace) -> None:
-    """What argparse cannot check: the environment. UserError, before any session opens."""
+    """What argparse cannot check: the environment and --zenoh-config. UserError, before any
+    session opens. Exports the configuration file (absolute) to this process's sessions and children."""
+    path = getattr(args, "zenoh_config", None)
+    if path:
+        if not os.path.isfile(path):
+            raise UserError(f"--zenoh-config {path}: no such file")
+        os.environ[ZENOH_CONFIG_ENV] = os.path.abspath(path)
+        try:
+            base_config()
+        except ValueError as e:
+            raise UserError(str(e)) from None
     if not (args.listen or args.connect):
         try:
             local_slots()

@@ -689,6 +689,16 @@ def parse_alive_key(ns: str, key: str) -> tuple[str, str] | None:
     return (parts[0], parts[1]) if len(parts) == 2 else None
 
 
+def user_key(ns: str, name: str, user: str) -> str:
+    """Liveliness token of one client of planner `name` (a run, or the process that spawned a
+    planner): a service started with `--exit-when-unused` serves while any such token is alive."""
+    return f"{ns}/alive/user/{name}/{user}"
+
+
+def user_pattern(ns: str, name: str) -> str:
+    return f"{ns}/alive/user/{name}/*"
+
+
 def sim_key(ns: str, run_id: str, kind: str) -> str:
     """Published for monitoring: kind in SIM_KINDS (scene, target: msgpack; outcome: JSON)."""
     if kind not in SIM_KINDS:

@@ -8,7 +8,7 @@ import sys
 import threading
 
 from planner_service import transport
-from planner_service.arguments import int_at_least
+from planner_service.arguments import float_in, int_at_least
 from planner_service.errors import UserError
 from planner_service.planners import parse_kwargs
 from planner_service.service import PlannerService
@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner-kw", action="append", default=[], metavar="KEY=VALUE",
                         help="planner option, repeatable (e.g. replan_every=5 samples=4)")
     parser.add_argument("--workers", type=int_at_least(1), default=2, help="worker threads (default 2)")
+    parser.add_argument("--exit-when-unused", type=float_in(0, 3600), default=None, metavar="S",
+                        help="stop once no client of this name has been alive for S seconds (set for the "
+                             "planners that `p2dbm run` and `p2dbm eval` spawn; default: serve until stopped)")
     transport.add_arguments(parser)
 
 
@@ -37,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         service = PlannerService(args.planner, name=args.name, namespace=args.namespace,
                                  checkpoint=args.checkpoint, workers=args.workers, instance=args.instance,
-                                 planner_kw=parse_kwargs(args.planner_kw))
+                                 planner_kw=parse_kwargs(args.planner_kw), exit_when_unused_s=args.exit_when_unused)
     except ValueError as e:
         raise UserError(str(e)) from None
     signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -47,8 +50,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"p2dbm serve: {args.planner} as {service.name}/{service.instance} on {args.namespace} "
               f"({ep.mode}, listen={list(ep.listen)}, connect={list(ep.connect)})", file=sys.stderr, flush=True)
         stop = threading.Event()
-        while not stop.wait(1.0):
-            pass
+        while not stop.wait(0.2):
+            if service.unused():
+                print(f"p2dbm serve: no client of {service.name!r} for {args.exit_when_unused:g} s: stopping",
+                      file=sys.stderr, flush=True)
+                break
     except KeyboardInterrupt:
         pass
     finally:
