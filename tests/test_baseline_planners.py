@@ -158,3 +158,37 @@ def test_cvae_refuses_a_multimodal_checkpoint(tmp_path):
     ckpt.save(tmp_path / "mm.pt", P2DBM(cfg, p.features), {})
     with pytest.raises(ValueError, match="cvae checkpoint"):
         planners.make("cvae", checkpoint=tmp_path / "mm.pt")
+
+
+def _route_scene(route_xy: np.ndarray, ego_speed: float, limit: float):
+    """The ego at the origin heading +x at ego_speed on a lane limited to `limit`; its route the
+    given ego-frame points (2 m apart), no other road user."""
+    s = empty_scene("t", 0)
+    s.vehicles[0] = (0, 0, 0, ego_speed, 4.5, 1.8, limit)
+    s.vehicles_mask[0] = True
+    n = min(len(route_xy), 50)
+    d = np.diff(route_xy, axis=0, append=2 * route_xy[-1:] - route_xy[-2:-1])  # heading of each point's segment
+    s.route[:n, :2], s.route[:n, 2], s.route[:n, 3] = route_xy[:n], np.arctan2(d[:n, 1], d[:n, 0]), 3.5
+    s.route_mask[:n] = True
+    s.goal[:] = (*route_xy[n - 1], 0)
+    return s
+
+
+def _polyline(points, step_m=2.0):
+    from bridge.roadmap import resample
+
+    return resample(np.asarray(points, float), step_m)[0][1:]
+
+
+@pytest.mark.parametrize("name", ["autopilot", "data_policy"])
+def test_rule_drivers_hold_a_motorway_limit_through_shape_kinks_and_lane_steps(name):
+    limit = 33.33  # 120 km/h
+    kinked = _polyline([(0, 0), (40, 0), (140, 100 * np.tan(np.radians(6)))])  # a 6 degree vertex 40 m ahead
+    stepped = _polyline([(0, 0), (30, 0), (31.5, 5.0), (140, 5.0)])  # the route's sideways step onto the next lane
+    arc = np.stack([50 * np.sin(np.arange(1, 51) * 2 / 50), 50 - 50 * np.cos(np.arange(1, 51) * 2 / 50)], 1)
+    pl = planners.make(name)
+    pl.reset("t", 100)
+    for route in (kinked, stepped):  # the cap per 2 m route point gave 7.6 and 2.2 m/s here
+        assert abs(pl.plan(_route_scene(route, 30.0, limit)).speed_mps - limit) < 0.5  # data_policy: small noise
+    curve = pl.plan(_route_scene(arc, 30.0, limit)).speed_mps  # a real 50 m radius curve still caps the speed
+    assert curve < np.sqrt(3.0 * 50) + 1.0

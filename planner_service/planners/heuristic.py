@@ -25,6 +25,11 @@ from planner_service.planners.base import Planner
 from planner_service.wire import PEDESTRIAN_COLUMNS, Scene, Target, col, cols
 
 LAT_ACCEL_MPS2 = 3.0  # comfortable lateral acceleration for the curve speed cap
+FAST_ROAD_MPS = 25.0  # 90 km/h: the ego's lane, or a lane of the route within FAST_ROAD_AHEAD_M, this fast
+FAST_ROAD_AHEAD_M = 30.0  # makes a fast road (the suite's roads are at most 80 km/h)
+CURVE_BASELINE_M = 10.0  # the curvature cap's baseline: at least this long,
+CURVE_BASELINE_S = 2.0  # and as long as 2 s of driving
+MEDIAN_POINTS = 9  # route points (2 m apart) of the heading's median filter
 ACCEL_MPS2 = kinematics.MAX_ACCEL_MPS2  # the ego's acceleration limit, for the extrapolation
 # columns of the other agents: vehicles, then pedestrians (whose columns are the vehicles' first six)
 X, Y, YAW, SPEED, LENGTH, WIDTH = cols("vehicles", *PEDESTRIAN_COLUMNS)
@@ -62,6 +67,50 @@ def _interp_route(xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, d: np.ndarray)
     y = np.interp(d, s, xy[:, 1])
     yy = np.interp(d, s, np.unwrap(yaw))
     return np.stack([x, y, yy], 1)
+
+
+def _point_curvature(yaw: np.ndarray, s: np.ndarray, look_m: float) -> float:
+    """Largest heading change per metre between consecutive route points within look_m (the
+    reference's cap)."""
+    look = (s < look_m) & (np.arange(len(s)) > 0)  # route points only
+    dyaw = np.abs(np.diff(np.unwrap(yaw[look]))) if look.sum() > 2 else np.zeros(1)
+    ds = np.maximum(np.diff(s[look]), 1e-3) if look.sum() > 2 else np.ones(1)
+    return float(np.max(dyaw / ds)) if len(dyaw) else 0.0
+
+
+def _route_limit_ahead(scene: Scene, xy: np.ndarray, s: np.ndarray, ahead_m: float) -> float:
+    """The highest speed limit (m/s) of the road points within 2 m of the route's first ahead_m
+    (the lanes the route takes, e.g. the motorway an on-ramp joins); 0 without road points."""
+    road = scene.road[scene.road_mask]
+    pts = xy[s <= ahead_m]
+    if len(road) == 0 or len(pts) == 0:
+        return 0.0
+    d2 = ((road[None, :, :2] - pts[:, None, :]) ** 2).sum(-1)  # [P, R]
+    near = (d2 <= 4.0).any(0)
+    return float(road[near, col("road", "speed_limit_mps")].max()) if near.any() else 0.0
+
+
+def _route_curvature(yaw: np.ndarray, s: np.ndarray, look_m: float, baseline_m: float) -> float:
+    """Largest curvature (1/m) of the route within look_m ahead: the turn of its heading over
+    `baseline_m`, the heading median-filtered over MEDIAN_POINTS route points first. The filter
+    drops the sideways step where the route polyline changes lanes at a junction (a heading
+    spike a few points long that the ego drives as a lane change), and the baseline makes a
+    kink between two long polyline segments the gentle curve it stands for (per 2 m route
+    point, a 10 degree vertex of an on-ramp's shape capped the speed at 21 km/h); a real curve
+    keeps its curvature (a circular arc turns baseline / radius over any baseline shorter
+    than the arc)."""
+    if len(yaw) < 3:
+        return 0.0
+    h = MEDIAN_POINTS // 2
+    u = np.unwrap(yaw)
+    padded = np.concatenate([np.full(h, u[0]), u, np.full(h, u[-1])])
+    smooth = np.median(np.lib.stride_tricks.sliding_window_view(padded, MEDIAN_POINTS), axis=1)  # [N]
+    w = min(baseline_m, float(s[-1]))
+    if w < 1.0:
+        return 0.0
+    d = s[s <= look_m]
+    turn = np.abs(np.interp(d + w, s, smooth) - np.interp(d, s, smooth))
+    return float(turn.max() / w) if len(turn) else 0.0
 
 
 def _lane_change(xy: np.ndarray, yaw: np.ndarray, v: float, lateral_m: float = 1.0) -> bool:
@@ -136,11 +185,13 @@ class Autopilot(Planner):
         if len(xy) < 3:
             return Target(scene.run_id, scene.seq, 1.0, 0.0, 0.0, 0.0)
         v_lim = float(scene.vehicles[0, col("vehicles", "speed_limit_mps")]) * c.target_speed_factor
-        # 1. curvature cap over the distance needed to slow down comfortably
-        look = (s < max(v * 3.0, 15.0)) & (np.arange(len(s)) > 0)  # route points only
-        dyaw = np.abs(np.diff(np.unwrap(yaw[look]))) if look.sum() > 2 else np.zeros(1)
-        ds = np.maximum(np.diff(s[look]), 1e-3) if look.sum() > 2 else np.ones(1)
-        kappa = float(np.max(dyaw / ds)) if len(dyaw) else 0.0
+        # 1. curvature cap over the distance needed to slow down comfortably: per route point as
+        # the reference, or on a fast road from the smoothed heading (_route_curvature)
+        look_m = max(v * 3.0, 15.0)
+        if max(v_lim, _route_limit_ahead(scene, xy, s, FAST_ROAD_AHEAD_M)) >= FAST_ROAD_MPS:
+            kappa = _route_curvature(yaw, s, look_m, max(CURVE_BASELINE_M, v * CURVE_BASELINE_S))
+        else:
+            kappa = _point_curvature(yaw, s, look_m)
         v_target = min(v_lim, math.sqrt(LAT_ACCEL_MPS2 / kappa) if kappa > 1e-4 else v_lim)
         # junction near?
         road = scene.road[scene.road_mask]
