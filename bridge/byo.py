@@ -8,13 +8,15 @@ Traffic, in order of preference:
    onto the path (feeding: e.g. the main line an on-ramp merges into) or across it (crossing),
    plus the other lanes of the ego's start edge; `rate_vps` per lane (0.5 saturates a lane).
 
-Time limit: unless given, twice the free-flow time of the route (its edge lengths over their
+Goal: on the last edge's rightmost car lane, 5 m before its end (`route_goal`); reaching the
+end of the last edge on any lane also counts (bridge/rules.py). Time limit: unless given, twice the free-flow time of the route (its edge lengths over their
 speed limits) plus 20 s, within [30, 600] s. Warm-up before the ego appears: the longest
 free-flow time of a seeded flow's route, within [20, 120] s (60 s with the user's demand).
 """
 from __future__ import annotations
 
-import dataclasses
+import json
+import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -22,26 +24,12 @@ import numpy as np
 
 import sumo_scenarios
 
+GOAL_BEFORE_END_M = 5.0
+"""The goal lies this far before the end of the route's last lane (on the lane, not on the
+chord of its shape: on a bending last edge the chord was tens of metres off the road)."""
 EXTEND_M = 150.0
 """Seeded flows start this far upstream of the junction they feed or cross (when the network
 has edges there) and run on this far beyond it, so drivers arrive at speed."""
-
-
-@dataclasses.dataclass(frozen=True)
-class ByoScenario(sumo_scenarios.Scenario):
-    """A Scenario whose traffic may also (or only) come from the user's own route files."""
-
-    route_files: tuple[Path, ...] = ()
-
-    def __post_init__(self) -> None:
-        if not self.route_files:
-            super().__post_init__()
-            return
-        # the user's demand is the traffic: Scenario's checks (on a copy) except "at least one flow"
-        dataclasses.replace(self, route_files=(), flows=self.flows or (sumo_scenarios.Flow(self.ego_route, 0, 0.1),))
-        for f in self.route_files:
-            if not Path(f).is_file():
-                raise FileNotFoundError(f"route file {f} does not exist")
 
 
 def read_sumocfg(path: Path) -> tuple[Path, tuple[Path, ...]]:
@@ -129,9 +117,20 @@ def route_time_limit_s(path: list, depart_pos_m: float) -> float:
     return float(np.clip(2.0 * free_flow_s + 20.0, 30.0, 600.0))
 
 
+def route_goal(last_edge) -> tuple[float, float]:
+    """The goal of a route ending on `last_edge` (a sumolib edge): on its rightmost car lane
+    (the lane the ego's route polyline follows), GOAL_BEFORE_END_M before the lane's end, so
+    the success radius covers the end of the route on that lane."""
+    import sumolib  # lazy: sumolib (the sim extra)
+
+    lane = next(ln for ln in last_edge.getLanes() if ln.allows("passenger"))
+    x, y = sumolib.geomhelper.positionAtShapeOffset(lane.getShape(), max(lane.getLength() - GOAL_BEFORE_END_M, 0.0))
+    return round(float(x), 2), round(float(y), 2)
+
+
 def byo_scenario(net_file: Path | None, from_edge: str | None, to_edge: str | None, rate_vps: float,
                  time_limit_s: float | None = None, routes: tuple[Path, ...] = (),
-                 sumocfg: Path | None = None) -> ByoScenario:
+                 sumocfg: Path | None = None) -> sumo_scenarios.Scenario:
     """A Scenario for `net_file` (or the net of `sumocfg`) from `from_edge` to `to_edge`.
     ValueError / FileNotFoundError with a one-line reason for a missing file, unknown edges
     or a route with no path."""
@@ -163,8 +162,7 @@ def byo_scenario(net_file: Path | None, from_edge: str | None, to_edge: str | No
     if not path:
         raise ValueError(f"no drivable path from {from_edge} to {to_edge} in {net_file.name}")
     route = tuple(e.getID() for e in path)
-    last = path[-1].getLanes()[0].getShape()
-    goal = tuple(float(v) for v in np.asarray(last[-1]) - 0.1 * (np.asarray(last[-1]) - np.asarray(last[0])))
+    goal = route_goal(path[-1])
     lanes = [ln.getIndex() for ln in path[0].getLanes() if ln.allows("passenger")]
     ego_lane = lanes[0]
     depart_pos = min(5.0, path[0].getLength() / 2)
@@ -175,9 +173,38 @@ def byo_scenario(net_file: Path | None, from_edge: str | None, to_edge: str | No
     limit = time_limit_s if time_limit_s is not None else route_time_limit_s(list(path), depart_pos)
     # warm-up: long enough for the seeded drivers to fill their routes up to the ego's path
     warmup = 60.0 if routes else float(np.clip(max(_free_flow_s(net, f.route) for f in flows), 20.0, 120.0))
-    return ByoScenario(
+    return sumo_scenarios.Scenario(
         name=f"byo:{net_file.stem}", description=f"{net_file.name} from {from_edge} to {to_edge}",
         folder=net_file.parent, net_file=net_file, ego_route=route, ego_depart_lane=ego_lane,
         ego_depart_pos_m=depart_pos, goal_xy_m=goal, merge_xy_m=goal,
         time_limit_s=limit, static_limit_s=min(6.0, limit), warmup_s=warmup, flows=flows,
         route_files=tuple(Path(f) for f in routes))
+
+
+def write_folder(scen: sumo_scenarios.Scenario, folder: Path) -> Path:
+    """A scenario folder of `scen` (from `byo_scenario`) that `sumo_scenarios.load` reads:
+    folder/net.net.xml and the route files copied in, folder/scenario.toml. Returns the toml."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(scen.net_file, folder / "net.net.xml")
+    routes: list[str] = []
+    for f in scen.route_files:
+        name = Path(f).name if Path(f).name not in routes else f"{len(routes)}_{Path(f).name}"
+        shutil.copyfile(f, folder / name)
+        routes.append(name)
+    q = json.dumps  # a JSON string or list of strings is a TOML basic string / array
+    lines = [f"# written by `p2dbm scenario new` from {q(str(scen.net_file))}",
+             f"description = {q(scen.description)}", f"time_limit_s = {scen.time_limit_s:.1f}",
+             f"static_limit_s = {scen.static_limit_s:.1f}", "", "[ego]", f"route = {q(list(scen.ego_route))}",
+             f"depart_lane = {scen.ego_depart_lane}", f"depart_pos_m = {scen.ego_depart_pos_m:.2f}",
+             f"goal_xy_m = [{scen.goal_xy_m[0]:.2f}, {scen.goal_xy_m[1]:.2f}]  # on the last edge, near its end",
+             f"merge_xy_m = [{scen.merge_xy_m[0]:.2f}, {scen.merge_xy_m[1]:.2f}]", "", "[traffic]",
+             f"warmup_s = {scen.warmup_s:.1f}"]
+    if routes:
+        lines.append(f"route_files = {q(routes)}  # the network's own demand")
+    for f in scen.flows:
+        lines += ["", "[[traffic.flow]]", f"route = {q(list(f.route))}", f"depart_lane = {f.depart_lane}",
+                  f"rate_vps = {f.rate_vps:g}"]
+    path = folder / "scenario.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -102,7 +102,7 @@ def _jobs(planner: str, scenarios: list[str], first_seed: int, folder: Path, use
     while True:  # round-robin over scenarios so every scenario gets its share
         for s in scenarios:
             v = variants.draw(s, seed) if use_variants else ""
-            name = f"{s}{variants.SEP}{v}" if v else s
+            name = f"{s}{variants.SEP}{v}" if v else Path(s).name  # a scenario folder: its name
             yield CollectJob(drivers[seed % len(drivers)], s, seed, folder / f"{name}__s{seed}.scenes", v,
                              planner_kw)
         seed += 1

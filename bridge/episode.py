@@ -5,7 +5,8 @@ One tick (dt = 0.1 s) is four named steps of `_Episode`:
   observe   read the world: vehicles near the ego, pedestrians, traffic lights (world frame)
   plan      build the Scene (ego frame) and ask the planner for a Target
   act       PID stage -> kinematic bicycle -> place the ego in SUMO -> simulationStep
-  judge     the outcome rules on the new state: crash, offroad, success, static, timeout
+  judge     the outcome rules on the new state: crash, offroad, success, static (standing with
+            the way ahead free), timeout
 
 The planner is any object with `reset(run_id, seed)` and `plan(scene) -> Target` (in-process
 or a remote client); `None` means the bridge-side `sumo` driver: SUMO's own driver model
@@ -30,7 +31,8 @@ from bridge.drivers import SUMO_PLANNER, PlannerDrives, SumoDrives
 from bridge.ego import EgoParams, EgoState
 from bridge.realtime import LatencyDrives, RealtimeDrives
 from bridge.roadmap import RoadMap, RoutePath, route_polyline
-from bridge.rules import OutcomeTracker, RuleConfig, collision_geometry, ego_hits, goal_distance
+from bridge.rules import (STATIC_SPEED_MPS, OutcomeTracker, RuleConfig, collision_geometry, ego_hits, goal_distance,
+                          waiting_reason)
 from bridge.scene_builder import IdTable, RawState, build_scene
 from bridge.sumo_world import SumoError, SumoWorld
 from planner_service.planners.base import PlannerUnavailable
@@ -120,7 +122,8 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
     """
     scen = scenario if scenario is not None else sumo_scenarios.load(cfg.scenario)
     time_limit = float(cfg.time_limit_s or scen.time_limit_s)
-    rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit)
+    rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit,
+                       wait_limit_s=max(RuleConfig.wait_limit_s, scen.static_limit_s))
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="p2dbm-") as tmp:
         # traffic for at least the scenario's own limit: a shorter --time-limit replays the
@@ -250,8 +253,16 @@ class _Episode:
                               "reported_by": [name for name, ids in (("sumo", sumo), ("boxes", boxes)) if first in ids]}
         gd = goal_distance(ego.x_m, ego.y_m, self.scen.goal_xy_m)
         self.min_goal_m = min(self.min_goal_m, gd)
+        waiting = ""
+        if ego.speed_mps <= STATIC_SPEED_MPS:  # standing: is the way ahead free? (bridge/rules.py)
+            others = np.concatenate([raw.veh[1:, :6], raw.pedestrians[:, :6]])
+            ids = [*raw.veh_ids[1:], *(f"pedestrian{i}" for i in range(len(raw.pedestrians)))]
+            progress = self.route.project(ego.x_m, ego.y_m, self.progress)
+            waiting = waiting_reason(raw.veh[0, :6], self.route.xy[progress:], others, ids,
+                                     self.world.ego_next_signal(), self.rules.wait_ahead_m)
         return self.tracker.update(self.t_s, self.dt_s, ego.speed_mps, gd, hits,
-                                   self.roadmap.lateral_offset(ego.x_m, ego.y_m))
+                                   self.roadmap.lateral_offset(ego.x_m, ego.y_m), waiting_for=waiting,
+                                   route_end_m=self.world.ego_edge_left_m(self.scen.ego_route[-1]))
 
     def result(self, outcome: str, detail: str) -> EpisodeResult:
         t = self.t_s

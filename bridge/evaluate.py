@@ -67,7 +67,8 @@ class Job:
 
     @property
     def path(self) -> Path:
-        return self.out_dir / "episodes" / self.planner / self.scenario / f"s{self.seed}" / "episode.json"
+        # a scenario folder (sumo_scenarios.select gives its path) goes by the folder's name
+        return self.out_dir / "episodes" / self.planner / Path(self.scenario).name / f"s{self.seed}" / "episode.json"
 
 
 def episode(job: Job) -> dict:

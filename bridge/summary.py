@@ -230,12 +230,14 @@ def bar_chart(rows: list[dict], path: Path, title: str = "") -> Path | None:
 
 
 def summarize(paths: list[Path], out_dir: Path, title: str = "Benchmark summary",
-              seeds: set[int] | None = None) -> tuple[Path, Path | None, list[str]]:
+              seeds: set[int] | None = None, scenarios: set[str] | None = None) -> tuple[Path, Path | None, list[str]]:
     """Write out_dir/summary.md and summary.png from the results.csv files under paths
-    (only the rows of `seeds` if given)."""
+    (only the rows of `seeds` and of `scenarios`, by name, if given)."""
     rows, notes = load_rows(paths)
     if seeds is not None:
         rows = [r for r in rows if r["seed"] in seeds]
+    if scenarios is not None:
+        rows = [r for r in rows if r["scenario"] in scenarios]
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "summary.md"
     md.write_text(summary_markdown(rows, title))

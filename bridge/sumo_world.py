@@ -161,6 +161,23 @@ class SumoWorld:
     def ego_allowed_speed(self) -> float:
         return float(self.ls.vehicle.getAllowedSpeed(EGO_ID))
 
+    def ego_next_signal(self) -> tuple[float, str] | None:
+        """(distance from the ego's front to the stop line, link state) of the next traffic
+        light on the ego's lanes ahead, or None (no light ahead, or the ego is off every lane)."""
+        try:
+            nxt = self.ls.vehicle.getNextTLS(EGO_ID)
+        except Exception:  # libsumo raises TraCIException for a vehicle it cannot place on a lane
+            return None
+        return (float(nxt[0][2]), str(nxt[0][3])) if nxt else None
+
+    def ego_edge_left_m(self, edge_id: str) -> float:
+        """How far the ego's front is from the end of edge `edge_id` if it is on that edge, else inf."""
+        v = self.ls.vehicle
+        lane = v.getLaneID(EGO_ID)
+        if not lane or lane.rpartition("_")[0] != edge_id:
+            return math.inf
+        return float(self.ls.lane.getLength(lane) - v.getLanePosition(EGO_ID))
+
     # ---- what is around ----
     def vehicles_near_ego(self) -> VehicleState:
         """The ego (first) and every vehicle of the ego's context subscription."""

@@ -19,6 +19,7 @@ from planner_service.errors import UserError
 # imported only when its command runs (start-up: `p2dbm --help` loads no numpy, SUMO or Zenoh).
 COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("bridge.commands.scenarios", "list the merge scenarios"),
+    "scenario": ("bridge.commands.scenario", "scenario new NAME --net --from --to: a scenario folder from any SUMO network"),
     "run": ("bridge.commands.run", "run one episode (in-process or over Zenoh)"),
     "eval": ("bridge.commands.evaluate", "run a planners x scenarios x seeds grid in parallel"),
     "summarize": ("bridge.commands.summarize", "the benchmark table (Table I form) and chart from results.csv files"),

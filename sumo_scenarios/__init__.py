@@ -26,6 +26,10 @@ scenario.toml schema (world frame of the net, metres, seconds):
     [[pedestrians]]                    # optional
     edges = ["eb_in", "eb_out"]
     rate_pps = 0.05
+
+A scenario folder of one's own (`p2dbm scenario new`) has the same schema, plus optionally
+`net_file = "net.net.xml"` (top level) and `traffic.route_files = ["demand.rou.xml"]` (the
+network's own demand, relative to the folder; then flows may be empty).
 """
 from __future__ import annotations
 
@@ -98,6 +102,7 @@ class Scenario:
     min_gap_range_m: tuple[float, float] = (2.0, 6.0)      # paper: distance to leader U[2, 6] m
     flows: tuple[Flow, ...] = ()
     pedestrians: tuple[PedestrianFlow, ...] = ()
+    route_files: tuple[Path, ...] = ()         # a network's own demand (SUMO route files), loaded beside the flows
 
     def __post_init__(self) -> None:
         _check(bool(self.name), "name must not be empty")
@@ -113,7 +118,10 @@ class Scenario:
         _check(0 <= self.warmup_s <= 600, f"warmup_s must be in [0, 600], got {self.warmup_s}")
         _check_range(self.speed_factor_range, 0.1, 3.0, "speed_factor_range")
         _check_range(self.min_gap_range_m, 0.0, 20.0, "min_gap_range_m")
-        _check(len(self.flows) > 0, "a merge scenario needs at least one traffic flow")
+        _check(len(self.flows) > 0 or len(self.route_files) > 0,
+               "a merge scenario needs at least one traffic flow (or route_files)")
+        for f in self.route_files:
+            _check(Path(f).is_file(), f"route file {f} does not exist")
         _check(self.net_file.is_file(), f"network file {self.net_file} is missing (run python -m sumo_scenarios.generate)")
 
 
@@ -123,13 +131,27 @@ def names() -> list[str]:
 
 
 def select(spec: str) -> list[str]:
-    """'all' or 'a,b' -> scenario names; ValueError naming the unknown ones and the valid ones."""
+    """'all' or 'a,b' -> scenario names, where an entry may also be a scenario folder (a path
+    to a folder with a scenario.toml, e.g. from `p2dbm scenario new`: returned as its resolved
+    path); ValueError naming the unknown ones and the valid ones."""
     valid = names()
     chosen = valid if spec == "all" else [s.strip() for s in spec.split(",") if s.strip()]
-    bad = [s for s in chosen if s not in valid]
+    out = [s if s in valid else str(Path(s).resolve()) if is_folder(s) else None for s in chosen]
+    bad = [s for s, o in zip(chosen, out) if o is None]
     if bad or not chosen:
-        raise ValueError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(valid)}")
-    return chosen
+        raise ValueError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(valid)}, "
+                         "or a folder with a scenario.toml (p2dbm scenario new)")
+    return out  # type: ignore[return-value]
+
+
+def is_folder(spec: str | Path) -> bool:
+    """Does `spec` name a scenario folder (not a suite name): a folder with a scenario.toml?"""
+    return str(spec) not in names() and (Path(spec) / "scenario.toml").is_file()
+
+
+def label(spec: str) -> str:
+    """The name a scenario spec (a suite name or a folder path) goes by in results: the name itself or the folder's."""
+    return Path(spec).name if is_folder(spec) else spec
 
 
 def _pair(v) -> tuple[float, float]:
@@ -150,8 +172,10 @@ def _from_dict(name: str, folder: Path, d: dict) -> Scenario:
     flows = tuple(Flow(route=tuple(f["route"]), depart_lane=int(f["depart_lane"]), rate_vps=float(f["rate_vps"]),
                        depart_speed=str(f.get("depart_speed", "desired"))) for f in traffic.get("flow", []))
     peds = tuple(PedestrianFlow(edges=tuple(p["edges"]), rate_pps=float(p["rate_pps"])) for p in d.get("pedestrians", []))
+    if "route_files" in traffic:
+        optional["route_files"] = tuple(folder / str(f) for f in traffic["route_files"])
     return Scenario(
-        name=name, description=str(d["description"]), folder=folder, net_file=folder / "net.net.xml",
+        name=name, description=str(d["description"]), folder=folder, net_file=folder / str(d.get("net_file", "net.net.xml")),
         ego_route=tuple(ego["route"]), ego_depart_lane=int(ego["depart_lane"]),
         ego_depart_pos_m=float(ego["depart_pos_m"]), goal_xy_m=_pair(ego["goal_xy_m"]),
         merge_xy_m=_pair(ego["merge_xy_m"]), time_limit_s=float(d["time_limit_s"]),
@@ -159,11 +183,16 @@ def _from_dict(name: str, folder: Path, d: dict) -> Scenario:
 
 
 def load(name: str) -> Scenario:
-    """Read sumo_scenarios/<name>/scenario.toml. Raises ValueError naming what is wrong."""
+    """Read sumo_scenarios/<name>/scenario.toml, or <name>/scenario.toml when `name` is a
+    scenario folder (`is_folder`; its name is the folder's). Raises ValueError naming what is wrong."""
     valid = names()
-    if name not in valid:
-        raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(valid)}")
-    folder = ROOT / name
+    if name in valid:
+        folder = ROOT / name
+    elif is_folder(name):
+        folder = Path(name).resolve()
+        name = folder.name
+    else:
+        raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(valid)}, or a folder with a scenario.toml")
     path = folder / "scenario.toml"
     try:
         with path.open("rb") as f:

@@ -261,10 +261,14 @@ def sumo_home() -> str:
 
 def build(name: str, dest_root: Path) -> list[Path]:
     """Write the plain XML and the net of one scenario under dest_root/name; return the files."""
-    plain_dir = dest_root / name / "plain"
-    plain = write_plain(NETWORKS[name](), plain_dir, name)
-    net = dest_root / name / "net.net.xml"
-    opts = {"nod": "--node-files", "edg": "--edge-files", "con": "--connection-files"}
+    plain = write_plain(NETWORKS[name](), dest_root / name / "plain", name)
+    return plain + [netconvert(plain, dest_root / name / "net.net.xml", name)]
+
+
+def netconvert(plain: list[Path], net: Path, name: str = "") -> Path:
+    """Run netconvert on plain XML files (`*.nod.xml`, `*.edg.xml`, `*.con.xml`, `*.tll.xml`)
+    with the project's options; the net's header comment is fixed. RuntimeError if it fails."""
+    opts = {"nod": "--node-files", "edg": "--edge-files", "con": "--connection-files", "tll": "--tllogic-files"}
     cmd = [str(Path(sumo_home()) / "bin" / "netconvert")]
     for f in plain:
         cmd += [opts[f.name.split(".")[-2]], str(f)]
@@ -273,13 +277,13 @@ def build(name: str, dest_root: Path) -> list[Path]:
             "--no-warnings", "true"]
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "SUMO_HOME": sumo_home()})
     if res.returncode != 0:
-        raise RuntimeError(f"netconvert failed for {name}: {res.stderr.strip()}")
+        raise RuntimeError(f"netconvert failed for {name or net.name}: {res.stderr.strip()}")
     text = net.read_text()
     # netconvert's header comment carries the date and absolute input paths: replace it.
     text = re.sub(r"\A(<\?xml[^>]*\?>\s*)?<!--.*?-->\s*", lambda m: (m.group(1) or "") + HEADER, text,
                   count=1, flags=re.S)
     net.write_text(text)
-    return plain + [net]
+    return net
 
 
 def check() -> int:

@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="1000-", help="first seed, as 'N-' (seeds N, N+1, ... until enough samples)")
     p.add_argument("--samples", type=int, default=20000, help="training scenes to collect (0.5 s apart)")
     p.add_argument("--val-samples", type=int, default=None, help="validation scenes (default: samples / 10)")
-    p.add_argument("--scenarios", default="all", help="comma-separated scenario names, or 'all'")
+    p.add_argument("--scenarios", default="all",
+                   help="comma-separated scenario names or scenario folders (p2dbm scenario new), or 'all'")
     p.add_argument("--workers", type=int_at_least(1), default=2, help="parallel processes, one SUMO each")
     p.add_argument("--variants", action="store_true",
                    help="per episode, draw the benchmark route or one of sumo_scenarios/variants.toml (seeded)")

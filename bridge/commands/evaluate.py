@@ -24,7 +24,8 @@ from planner_service.errors import UserError
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planners", default="autopilot",
                    help="comma-separated planner names: registered planners, or names of alive `p2dbm serve` instances")
-    p.add_argument("--scenarios", default="all", help="comma-separated scenario names, or 'all'")
+    p.add_argument("--scenarios", default="all",
+                   help="comma-separated scenario names or scenario folders (p2dbm scenario new), or 'all'")
     p.add_argument("--seeds", default="0-19", help="e.g. 0-19 (the benchmark) or 0,3,7")
     p.add_argument("--workers", type=int_at_least(1), default=2, help="parallel episodes, one SUMO each")
     p.add_argument("--inproc", action="store_true", help="planners run inside the worker processes (no Zenoh)")

@@ -34,7 +34,8 @@ from planner_service.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="onramp_short", help="scenario name (see `p2dbm scenarios`)")
+    p.add_argument("--scenario", default="onramp_short",
+                   help="scenario name (see `p2dbm scenarios`) or a scenario folder (p2dbm scenario new)")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="traffic initialisation (0-19 = benchmark)")
     p.add_argument("--planner", default="p2dbm_route", help="planner name (p2dbm_route, p2dbm, autopilot, sumo, ...)")
     p.add_argument("--inproc", action="store_true", help="run the planner in this process (no Zenoh)")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import sumo_scenarios
 from bridge.evaluate import parse_seeds
 from bridge.summary import summarize
 from planner_service.errors import UserError
@@ -18,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, help="where summary.md and summary.png go (default: the first DIR)")
     p.add_argument("--title", default="Benchmark summary", help="heading of summary.md")
     p.add_argument("--seeds", default=None, help="only these seeds, e.g. 0-4 (a common subset of every planner)")
+    p.add_argument("--scenarios", default=None,
+                   help="only these scenarios: comma-separated names or scenario folders (p2dbm scenario new), or 'all'")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -25,7 +28,8 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         seeds = set(parse_seeds(args.seeds)) if args.seeds else None
-        md, png, notes = summarize(args.dirs, out, args.title, seeds)
+        scen = {sumo_scenarios.label(s) for s in sumo_scenarios.select(args.scenarios)} if args.scenarios else None
+        md, png, notes = summarize(args.dirs, out, args.title, seeds, scen)
     except ValueError as e:
         raise UserError(str(e)) from None
     except OSError as e:
