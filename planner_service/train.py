@@ -27,6 +27,12 @@ from planner_service.model.features import to_tensors
 from planner_service.model.loss import METRICS, group_counts, loss, metric_sums
 from planner_service.model.network import P2DBM, count_parameters, decay_groups
 
+TRAIN_ONLY = {"all": None, "ego-modes": ("anchors_ego", "ego_adapter.")}
+"""What a run trains (`train(train_only=...)`): every weight, or only the ego's own (`ego-modes`:
+its anchor embeddings and, with `ModelConfig.ego_adapter`, its adapter). The encoder, decoder and
+heads are shared by every vehicle, so with them frozen the forecasts of the others, the world
+model of the search, stay exactly those of the `--init` model while the ego's K modes and their
+probabilities move."""
 EVAL_SAMPLES = 8  # cvae: latents drawn from the prior for the K = 8 metrics
 BUCKET_BATCHES = 16
 """Batching by scene size: each run of 16 batches of the shuffled order is sorted by vehicle
@@ -229,6 +235,19 @@ def _write_curve(rows: list[dict], csv_path: Path, png_path: Path) -> None:
     _plot(rows, png_path)
 
 
+def _freeze(model: P2DBM, train_only: str) -> None:
+    """Only the parameters TRAIN_ONLY[train_only] names get gradients (all for "all"); AdamW skips
+    the others (no gradient: no step, no decay), so they stay bit-identical."""
+    names = TRAIN_ONLY[train_only]
+    if names is None:
+        return
+    if model.cfg.variant != "multimodal":
+        raise ValueError(f"train_only {train_only!r}: variant {model.cfg.variant} has no ego anchors "
+                         "(multimodal models only)")
+    for n, prm in model.named_parameters():
+        prm.requires_grad_(n.startswith(names))
+
+
 def resume_preset(path: Path, epochs: int | None = None) -> tuple[Preset, str, dict]:
     """(preset, preset name, meta) of the run saved in checkpoint `path`; `epochs` extends it
     (the cosine schedule is then recomputed for the new total at the current step)."""
@@ -248,7 +267,8 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
           store_dir: Path | None = None, progress: bool = True, val_batches: int | None = 64,
           extra_meta: dict[str, Any] | None = None, resume: bool = False, save_every: int = 500,
           init: Path | None = None, stop_after_steps: int | None = None, bucket: bool = True,
-          new_data: bool = False, chunks: int = 1, threads: int = 1, ego_target: str = "logged") -> dict[str, Any]:
+          new_data: bool = False, chunks: int = 1, threads: int = 1, ego_target: str = "logged",
+          train_only: str = "all") -> dict[str, Any]:
     """Train; writes out (checkpoint: weights + optimiser, scheduler, RNG and progress), out.csv
     (one row per epoch), out.png, out.md. Saves atomically every `save_every` optimiser steps
     and after every epoch. `resume=True` continues the run saved in `out` (same data, subset,
@@ -260,7 +280,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     (`batch_grads`; the same gradient up to float rounding, so not a setting of the run: a
     resumed run may use others). `ego_target`: "plan" trains the ego's modes on the search's
     planned trajectories where the collection has them (data/search_plans.py; a resumed run keeps
-    its own). Returns the final meta."""
+    its own). `train_only`: a key of TRAIN_ONLY (a resumed run keeps its own). Returns the final meta."""
     tc = preset.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
@@ -279,8 +299,10 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
     csv_path, png_path = out.with_suffix(".csv"), out.with_suffix(".png")
     if ego_target not in EGO_TARGETS:
         raise ValueError(f"ego_target must be one of {', '.join(EGO_TARGETS)}, got {ego_target!r}")
+    if train_only not in TRAIN_ONLY:
+        raise ValueError(f"train_only must be one of {', '.join(TRAIN_ONLY)}, got {train_only!r}")
     meta = {"preset": preset_name, "variant": preset.model.variant, "train": dataclasses.asdict(tc), "bucket": bucket,
-            "ego_target": ego_target,
+            "ego_target": ego_target, "train_only": train_only,
             "chunks": chunks, "chunk_threads": threads,
             "data": {"dir": str(data_dir), "manifest_sha256": manifest_hash(data_dir),
                      "fingerprint": data_fingerprint(data_dir), "store": str(store_dir or ""),
@@ -310,16 +332,20 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         meta["init"] = old["meta"].get("init")
         bucket = meta["bucket"] = old["meta"].get("bucket", False)
         ego_target = meta["ego_target"] = old["meta"].get("ego_target", "logged")
+        train_only = meta["train_only"] = old["meta"].get("train_only", "all")
         meta.update({k: old["meta"][k] for k in ("epochs_done", "wall_s", "final") if k in old["meta"]})
     elif init is not None:
         src, src_meta = checkpoint.load(init)
-        try:
-            model.load_state_dict(src.state_dict())
+        try:  # a new ego adapter may start from a model without one (it starts as the identity)
+            missing, unexpected = model.load_state_dict(src.state_dict(), strict=False)
+            if unexpected or any(not k.startswith("ego_adapter.") for k in missing):
+                raise RuntimeError(f"missing {missing[:3]}, unexpected {unexpected[:3]}")
         except RuntimeError as e:
             raise checkpoint.CheckpointError(f"--init {init}: its weights do not fit this model "
                                              f"({str(e).splitlines()[0][:120]})") from None
         meta["init"] = {"checkpoint": str(init), "sha256": checkpoint.file_sha256(init),
                         "epochs_done": src_meta.get("epochs_done")}
+    _freeze(model, train_only)
     t_resume = time.time() - prog.wall_s
     done_this_call = 0
     while prog.epoch <= tc.epochs:

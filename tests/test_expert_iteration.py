@@ -132,3 +132,32 @@ def test_il_speed_step_takes_the_modes_later_speed():
     assert t2.speed_mps == pytest.approx(max(float(t2.plan[2, 3]), 0.0), rel=1e-6)
     with pytest.raises(ValueError, match="speed_step"):
         planners.make("il", speed_step=8)
+
+
+def test_ego_modes_only_keeps_the_world_model_and_moves_the_ego_modes(tmp_path):
+    """`train_only="ego-modes"` with a new ego adapter, from an --init model without one: every
+    weight but the ego's own is bit-identical afterwards, and so is every other vehicle's
+    forecast; the ego's most likely mode came nearer the demonstrator's plan."""
+    fc = FeatureConfig()
+    root = _collection(tmp_path, fc)
+    sdir = ensure_store(root, fc, progress=False)
+    train(root, tmp_path / "init.pt", _preset(20), "tiny", progress=False, val_batches=1)
+    init, _ = checkpoint.load(tmp_path / "init.pt")
+    p = _preset(30)
+    p = dataclasses.replace(p, model=dataclasses.replace(p.model, ego_adapter=16))
+    meta = train(root, tmp_path / "ego.pt", p, "tiny", progress=False, val_batches=1, ego_target="plan",
+                 train_only="ego-modes", init=tmp_path / "init.pt")
+    assert meta["train_only"] == "ego-modes"
+    ego, _ = checkpoint.load(tmp_path / "ego.pt")
+    a, b = init.state_dict(), ego.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a if k != "anchors_ego"), [k for k in a if not torch.equal(a[k], b[k])]
+    assert not torch.equal(a["anchors_ego"], b["anchors_ego"]) and sorted(set(b) - set(a))[0].startswith("ego_adapter.")
+    st = Store(sdir, "train")
+    batch = to_tensors({k: torch.as_tensor(v) for k, v in st.batch(np.arange(len(st))).items()})
+    with torch.no_grad():
+        pa, pb = init.eval()(batch), ego.eval()(batch)
+    assert torch.equal(pa.mean[:, 1:], pb.mean[:, 1:]) and torch.equal(pa.logits[:, 1:], pb.logits[:, 1:])
+    before, after = _ego_ade_to_plan(init, sdir), _ego_ade_to_plan(ego, sdir)
+    assert after < 0.7 * before, (after, before)
+    with pytest.raises(ValueError, match="train_only"):
+        train(root, tmp_path / "x.pt", p, "tiny", progress=False, train_only="heads")

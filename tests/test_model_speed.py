@@ -96,6 +96,38 @@ def test_rollout_step_is_the_first_step_of_the_sampled_mode(recorded, shipped):
     torch.testing.assert_close(got, ref, atol=2e-5, rtol=0)
 
 
+def test_an_ego_adapter_changes_the_ego_alone_in_every_pass(recorded, shipped):
+    """The shipped model with a (random, non-zero) ego adapter: the full forward equals the naive
+    formula, rollout_step equals the forward's first step (all vehicles, and the others only),
+    and every other vehicle's forecast is the model's without the adapter."""
+    cfg = dataclasses.replace(shipped.cfg, ego_adapter=8)
+    model = P2DBM(cfg, shipped.fc)
+    missing, _ = model.load_state_dict(shipped.state_dict(), strict=False)
+    assert missing and all(k.startswith("ego_adapter.") for k in missing)
+    torch.manual_seed(5)
+    for ad in model.ego_adapter:
+        torch.nn.init.normal_(ad.net[3].weight, 0.0, 0.5)
+    model.eval()
+    f = to_tensors(featurize([recorded["wide"][2]], shipped.fc))
+    B, A = 4, f["veh"].shape[1]
+    g = torch.Generator().manual_seed(6)
+    veh = f["veh"].expand(B, -1, -1).clone()
+    veh[..., :3] += 0.05 * torch.randn(B, A, 3, generator=g)
+    vmask = f["veh_mask"].expand(B, -1)
+    z = torch.randint(0, cfg.modes, (B, A), generator=g)
+    with torch.inference_mode():
+        _close(model(f), naive_forward(model, f))
+        ctx = model.encode_context(f)
+        full = model(dict(f, veh=veh, veh_mask=vmask), context=ctx).mean
+        plain = shipped(dict(f, veh=veh, veh_mask=vmask), context=shipped.encode_context(f)).mean
+        got, others = model.rollout_step(veh, vmask, ctx, z), model.rollout_step(veh, vmask, ctx, z, torch.arange(1, A))
+    bi, ai = torch.arange(B)[:, None], torch.arange(A)[None]
+    assert (full[:, 0] - plain[:, 0]).abs().max() > 1e-2  # the adapter moved the ego's modes
+    torch.testing.assert_close(full[:, 1:], plain[:, 1:], atol=1e-6, rtol=0)
+    torch.testing.assert_close(got, full[bi, ai, z, 0], atol=1e-6, rtol=0)
+    torch.testing.assert_close(others, got[:, 1:], atol=1e-6, rtol=0)
+
+
 def test_rollout_step_refuses_training_mode(shipped):
     shipped.train()
     try:

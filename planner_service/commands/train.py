@@ -13,7 +13,7 @@ from planner_service.planners import set_torch_threads
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
-                "route_encoder", "ego_route_frame", "no_bucket", "ego_target")
+                "route_encoder", "ego_route_frame", "no_bucket", "ego_target", "train_only", "ego_adapter")
 """Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
 
 
@@ -40,6 +40,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ego-target", choices=("logged", "plan"),
                    help="what the ego's modes learn: its logged future (default), or, where the collection has "
                         "the driver's targets (a search planner's), the trajectory the search planned")
+    p.add_argument("--ego-adapter", type=int, metavar="WIDTH",
+                   help="a residual MLP of this width on the ego's mode queries after every decoder layer "
+                        "(its own weights; default none)")
+    p.add_argument("--train-only", choices=("all", "ego-modes"),
+                   help="what the run trains: every weight (default), or only the ego's anchor embeddings "
+                        "(ego-modes: the others' forecasts stay those of --init)")
     p.add_argument("--no-bucket", action="store_true", help="random batches (default: batches of similar scene size)")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
@@ -56,6 +62,7 @@ def _new_preset(args: argparse.Namespace):
     feats = {k: v for k, v in (("route_points", args.route_points), ("route_stride", args.route_stride)) if v is not None}
     model = dataclasses.replace(p.model, route_in_encoder=True) if args.route_encoder else p.model
     model = dataclasses.replace(model, ego_route_frame=True) if args.ego_route_frame else model
+    model = dataclasses.replace(model, ego_adapter=args.ego_adapter) if args.ego_adapter else model
     return dataclasses.replace(p, model=model, features=dataclasses.replace(p.features, **feats))
 
 
@@ -95,7 +102,7 @@ def main(args: argparse.Namespace) -> int:
                      progress=not args.no_progress, val_batches=args.val_batches, resume=bool(args.resume),
                      save_every=args.save_every, init=args.init, bucket=not args.no_bucket, new_data=args.new_data,
                      chunks=args.chunks or max(args.threads, 1), threads=max(args.threads, 1),
-                     ego_target=args.ego_target or "logged",
+                     ego_target=args.ego_target or "logged", train_only=args.train_only or "all",
                      extra_meta={"command": "p2dbm train " + " ".join(_argv(args))})
     except (DataError, CheckpointError) as e:
         raise UserError(str(e)) from None

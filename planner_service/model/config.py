@@ -78,6 +78,12 @@ class ModelConfig:
     time constant (s) in every mode (on top of the learned offsets), so a mode that drifted off
     the route returns to it; 0 (the default) = the offset is held. The demonstrators stay on
     the route, so the data cannot teach the correction."""
+    ego_adapter: int = 0
+    """Width of a residual MLP on the ego's mode queries after every decoder layer (ours, for
+    the expert iteration): its own weights, which no other vehicle's pass reads, so with
+    `p2dbm train --train-only ego-modes` the ego's modes learn while everything the others'
+    forecasts use stays frozen. Zero-initialised output (a new adapter changes nothing). 0 (the
+    default, and what older checkpoints load as) = none."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -88,6 +94,8 @@ class ModelConfig:
             raise ValueError(f"variant {self.variant} has modes = 1")
         if self.ego_route_relax_s < 0:
             raise ValueError("ego_route_relax_s must be >= 0 (0: hold the offset)")
+        if self.ego_adapter < 0 or (self.ego_adapter and self.variant != "multimodal"):
+            raise ValueError("ego_adapter must be >= 0, and is for multimodal models only")
         if min(self.enc_layers, self.dec_layers, self.modes, self.rel_hidden) < 1:
             raise ValueError("layers, modes, rel_hidden must be >= 1")
 

@@ -87,9 +87,9 @@ def naive_forward(model: P2DBM, batch: dict) -> Prediction:
     enc = x[:, :, 0]
     q = enc[:, :, None] + model._anchors(A)
     K = q.shape[2]
-    for attn, sa in zip(model.dec_attn, model.dec_self):
+    for l, (attn, sa) in enumerate(zip(model.dec_attn, model.dec_self)):
         q = _attend(attn, q, torch.cat([enc, ctx_tokens], 1), p, idx, dec_mask)
-        q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)
+        q = model.adapt_ego(sa(q.reshape(B * A, K, -1)).view(B, A, K, -1), l)
     mean, std = model._trajectories(model.traj_head(q).view(B, A, K, model.fc.horizon, 8))
     return Prediction(mean, std, model.logit_head(q)[..., 0])
 

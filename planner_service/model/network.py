@@ -110,6 +110,8 @@ class P2DBM(nn.Module):
         else:  # reference 2.4: two anchor sets, N(0, 1), not re-initialised
             self.anchors_ego = nn.Parameter(torch.randn(cfg.modes, D))
             self.anchors = nn.Parameter(torch.randn(cfg.modes, D))
+        if cfg.ego_adapter:
+            self.ego_adapter = nn.ModuleList(EgoAdapter(D, cfg.ego_adapter) for _ in range(cfg.dec_layers))
 
     @staticmethod
     def _init(m: nn.Module) -> None:
@@ -272,12 +274,20 @@ class P2DBM(nn.Module):
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
             q = attn(q, attn.project(enc), ctx.dec_kv[l], slots, slots.dec_bias)
             q = sa(q.reshape(B * A, K, -1)).view(B, A, K, -1)  # modes of one vehicle only
+            q = self.adapt_ego(q, l)
         raw = self.traj_head(q).view(B, A, K, self.fc.horizon, 8)
         mean, std = self._trajectories(raw)
         if cfg.ego_route_frame:  # the ego's modes in the route's frame (route_frame.py)
             mean = route_frame.apply_to_ego(mean, raw, veh, ctx, cfg.ego_route_relax_s / self.fc.step_s)
         logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
+
+    def adapt_ego(self, q: torch.Tensor, layer: int, has_ego: bool = True) -> torch.Tensor:
+        """q [B, n, ...] after decoder layer `layer`, row 0 the ego's (if has_ego): the ego's row
+        through its adapter (`ModelConfig.ego_adapter`), the others' rows untouched."""
+        if not self.cfg.ego_adapter or not has_ego:
+            return q
+        return torch.cat([self.ego_adapter[layer](q[:, :1]), q[:, 1:]], 1)
 
     def _anchors(self, A: int) -> torch.Tensor:
         return torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)  # [A, K, D]
@@ -331,11 +341,13 @@ class P2DBM(nn.Module):
         if decode is not None:
             q, z, dec_slots = q[:, pos], z[:, decode], _slot_rows(slots, pos, B, nq, self.cfg.heads)
         n, K, last = q.shape[1], q.shape[2], len(self.dec_attn) - 1
+        has_ego = decode is None or int(decode[0]) == 0  # the ego's row is row 0 of q
         for l, (attn, sa) in enumerate(zip(self.dec_attn, self.dec_self)):
             q = attn(q, keys(l, attn), ctx.dec_kv[l], dec_slots, dec_slots.dec_bias)
             if l < last:
-                q = sa(q.reshape(B * n, K, -1)).view(B, n, K, -1)
+                q = self.adapt_ego(sa(q.reshape(B * n, K, -1)).view(B, n, K, -1), l, has_ego)
         x = _self_attend_one(self.dec_self[last], q.reshape(B * n, K, -1), z.reshape(-1))  # [Bn, D]
+        x = self.adapt_ego(x.view(B, n, -1), last, has_ego).reshape(B * n, -1)
         ln, lin = self.traj_head
         out = F.linear(ln(x), lin.weight[:4], lin.bias[:4]).view(B, n, 4)  # step 0, mean: raw (dx, dy, dyaw, dv)
         if not self.cfg.ego_route_frame or (decode is not None and int(decode[0]) != 0):
@@ -353,6 +365,21 @@ class P2DBM(nn.Module):
         y = (s * d[..., 0] + c * d[..., 1]).cumsum(-1)
         mean = torch.stack([x, y, yaw, d[..., 3].cumsum(-1)], -1)
         return mean, self.cfg.std_min + log_std.clamp(-7.0, 5.0).exp()
+
+
+class EgoAdapter(nn.Module):
+    """x + W2 gelu(W1 LN(x)), W2 and its bias zero at construction (the identity until trained)."""
+
+    def __init__(self, dim: int, width: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, width), nn.GELU(), nn.Linear(width, dim))
+        nn.init.normal_(self.net[1].weight, 0.0, 0.02)
+        nn.init.zeros_(self.net[1].bias)
+        nn.init.zeros_(self.net[3].weight)
+        nn.init.zeros_(self.net[3].bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.net(x)
 
 
 def _nearest_road(d_road: torch.Tensor, valid: torch.Tensor, k: int) -> torch.Tensor:

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Expert iteration, round 1: the search (p2dbm_route) drives, the model's ego modes learn from it.
-#   bash results/expert_iteration/round1.sh STEP      STEP: collect | val | train | relax | forecast | il | p2dbm | plant
+#   bash results/expert_iteration/round1.sh STEP      STEP: collect | val | train | relax | forecast | il | p2dbm | route | plant
 # DATA: the collection (about 17 KB a scene, outside the repo). Dev seeds only (>= 100); the
 # collection's seeds start at 5000 (validation: 905000-). Every step resumes where it stopped.
 set -euo pipefail
@@ -24,6 +24,9 @@ case "${1:?step}" in
   p2dbm)   for c in "$BASE" "$CK/ei1_${TARGET}_relax.pt"; do n=$(basename "$c" .pt)
              p2dbm eval --planners p2dbm --checkpoint "$c" --scenarios all --seeds 100-102 --inproc --workers 2 \
              --planner-kw threads=1 --no-progress --out "$OUT/p2dbm_$n"; done ;;
+  route)   for c in "$BASE" "$CK/ei1_${TARGET}_relax.pt"; do n=$(basename "$c" .pt)   # the world model alone: route proposals
+             p2dbm eval --planners p2dbm_route --checkpoint "$c" --scenarios all --seeds 100-102 --inproc --workers 2 \
+             --planner-kw threads=1 --no-progress --out "$OUT/route_$n"; done ;;
   plant)   p2dbm train-plant --data "$DATA" --out planner_service/checkpoints/plant.pt --epochs 30 --no-progress
            p2dbm eval --planners plant --scenarios all --seeds 100-104 --inproc --workers 2 --no-progress --out "$OUT/plant" ;;
   *) echo "unknown step $1" >&2; exit 2 ;;
