@@ -516,7 +516,7 @@ class ClientConfig:
                    connect=tuple(args.connect), realtime=args.realtime, deadline_s=args.deadline_ms / 1e3,
                    timeout_s=args.timeout_s, first_timeout_s=args.first_timeout_s, spawn=not args.no_spawn,
                    discover_s=args.discover_s, checkpoint=str(args.checkpoint) if args.checkpoint else None,
-                   planner_kw=tuple(sorted(planners.parse_kwargs(args.planner_kw).items())),
+                   planner_kw=tuple(sorted(planners.parse_options(args.planner, args.planner_kw).items())),
                    monitor=not args.no_monitor)
 
     def serve_args(self) -> list[str]:

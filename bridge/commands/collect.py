@@ -46,6 +46,8 @@ def main(args: argparse.Namespace) -> int:
     if args.samples < 1:
         raise UserError("--samples must be >= 1")
     try:
+        for name in args.planner.split(","):  # typed and checked first: one line naming the option
+            planners.parse_options(name, args.planner_kw)
         kw = planners.parse_kwargs(args.planner_kw)
         for name in args.planner.split(","):
             planners.make(name, **kw)  # a bad option fails here, not in every worker

@@ -55,6 +55,8 @@ def _jobs(args: argparse.Namespace, names: list[str], zenoh) -> list:
     try:
         scen = sumo_scenarios.select(args.scenarios)
         seeds = parse_seeds(args.seeds)
+        for name in names:  # each option typed and checked against every planner of the grid
+            planners.parse_options(name, args.planner_kw)
         kw = tuple(sorted(planners.parse_kwargs(args.planner_kw).items()))
     except ValueError as e:
         raise UserError(str(e)) from None

@@ -103,7 +103,7 @@ def _check(args: argparse.Namespace) -> tuple[Any, Any, dict, Any]:
         cfg = EpisodeConfig(scenario=scen.name, seed=args.seed, planner=args.planner, time_limit_s=args.time_limit,
                             realtime=args.realtime, realtime_wait_s=args.deadline_ms / 1e3,
                             ego=EgoParams(accel_feedforward=not args.no_feedforward))
-        kw = planners.parse_kwargs(args.planner_kw)
+        kw = planners.parse_options(args.planner, args.planner_kw)
     except ValueError as e:
         raise UserError(str(e)) from None
     if args.checkpoint is not None and not args.checkpoint.is_file():

@@ -10,7 +10,7 @@ import threading
 from planner_service import transport
 from planner_service.arguments import float_in, int_at_least
 from planner_service.errors import UserError
-from planner_service.planners import parse_kwargs
+from planner_service.planners import parse_options
 from planner_service.service import PlannerService
 
 
@@ -40,7 +40,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         service = PlannerService(args.planner, name=args.name, namespace=args.namespace,
                                  checkpoint=args.checkpoint, workers=args.workers, instance=args.instance,
-                                 planner_kw=parse_kwargs(args.planner_kw), exit_when_unused_s=args.exit_when_unused)
+                                 planner_kw=parse_options(args.planner, args.planner_kw),
+                                 exit_when_unused_s=args.exit_when_unused)
     except ValueError as e:
         raise UserError(str(e)) from None
     signal.signal(signal.SIGTERM, _raise_interrupt)

@@ -9,20 +9,30 @@ from typing import Any, Callable
 from planner_service.planners.base import Planner
 
 _FACTORIES: dict[str, Callable[..., Planner]] = {}
+_OPTIONS: dict[str, Callable[[], Any]] = {}  # name -> a function giving its options.OptionSet
 # Modules that register planners, imported on first lookup (nothing happens at import time).
-_PROVIDERS = ("planner_service.planners.heuristic", "planner_service.planners.learned",
+_PROVIDERS = ("planner_service.planners.heuristic", "planner_service.planners.options", "planner_service.planners.learned",
               "planner_service.planners.p2dbm", "planner_service.planners.pdm", "planner_service.planners.cvae")
 BRIDGE_SIDE = {"sumo": "SUMO's own driver model drives the ego (bridge-side; needs SUMO itself)"}
 
 
-def register(name: str) -> Callable[[Callable[..., Planner]], Callable[..., Planner]]:
+def register(name: str, options: Callable[[], Any] | None = None) -> Callable[[Callable[..., Planner]], Callable[..., Planner]]:
+    """Register a planner factory; options: a function giving its `options.OptionSet` (what
+    --planner-kw may set, typed; see parse_options)."""
     def deco(factory: Callable[..., Planner]) -> Callable[..., Planner]:
         if name in _FACTORIES:
             raise ValueError(f"planner {name!r} registered twice")
         _FACTORIES[name] = factory
+        if options is not None:
+            declare_options(name, options)
         return factory
 
     return deco
+
+
+def declare_options(name: str, options: Callable[[], Any]) -> None:
+    """The options of planner `name` (for a planner whose module registers none itself)."""
+    _OPTIONS[name] = options
 
 
 def _load_providers() -> None:
@@ -40,14 +50,34 @@ def names() -> list[str]:
     return sorted(_FACTORIES)
 
 
-def parse_kwargs(pairs: list[str] | None) -> dict[str, Any]:
-    """['replan_every=5', 'samples=4', 'closed_loop=false'] -> {...}: ints, floats and
-    true/false become numbers and bools, anything else stays a string."""
-    out: dict[str, Any] = {}
+def split_pairs(pairs: list[str] | None) -> dict[str, str]:
+    """['samples=4', 'others=open_loop'] -> {'samples': '4', ...}; ValueError for a pair that is not KEY=VALUE."""
+    out: dict[str, str] = {}
     for pair in pairs or []:
         key, sep, raw = pair.partition("=")
         if not sep or not key.isidentifier():
             raise ValueError(f"planner option {pair!r}: expected KEY=VALUE")
+        out[key] = raw
+    return out
+
+
+def parse_options(name: str, pairs: list[str] | None) -> dict[str, Any]:
+    """`--planner-kw` pairs for planner `name`, each converted to its type and checked against
+    its range and the planner's configuration (options.OptionSet.check): ValueError with one
+    line naming the option, its expected type and range. A name that is no planner of this
+    installation (a served instance's own name) gets parse_kwargs's reading; its service checks."""
+    _load_providers()
+    declared = _OPTIONS.get(name)
+    if declared is None:
+        return parse_kwargs(pairs)
+    return declared().check(name, split_pairs(pairs))
+
+
+def parse_kwargs(pairs: list[str] | None) -> dict[str, Any]:
+    """['replan_every=5', 'samples=4', 'closed_loop=false'] -> {...}: ints, floats and
+    true/false become numbers and bools, anything else stays a string."""
+    out: dict[str, Any] = {}
+    for key, raw in split_pairs(pairs).items():
         low = raw.lower()
         if low in ("true", "false"):
             out[key] = low == "true"

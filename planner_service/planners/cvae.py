@@ -29,6 +29,7 @@ import numpy as np
 from planner_service.model.features import featurize, to_tensors
 from planner_service.planners import register
 from planner_service.planners.base import Planner
+from planner_service.planners.options import OptionSet, from_dataclasses
 from planner_service.planners.learned import CHECKPOINT_DIR, load_variant
 from planner_service.planners.p2dbm import BENCHMARK
 from planner_service.planners.search.mpc import RecedingHorizon
@@ -157,7 +158,17 @@ class CVAEPlanner(RecedingHorizon):
         return ret, ego0, track
 
 
-@register("cvae")
+def _cvae_options() -> OptionSet:
+    from planner_service.rewards import REWARD_RANGES, RewardConfig  # torch-free
+
+    ranges = {**REWARD_RANGES, **{k: (1, None) for k in ("ego_latents", "samples", "plan_steps", "replan_every")}}
+    opts = from_dataclasses(CVAEConfig, RewardConfig, ranges=ranges, defaults=BENCHMARK)
+    reward = {f.name for f in fields(RewardConfig)}
+    return OptionSet(opts, lambda kw: (CVAEConfig(**{**BENCHMARK, **{k: v for k, v in kw.items() if k not in reward}}),
+                                       RewardConfig(**{k: v for k, v in kw.items() if k in reward})), checkpoint=True)
+
+
+@register("cvae", options=_cvae_options)
 def _cvae(**kw: Any) -> Planner:
     """Registered with p2dbm's benchmark settings (the same budget: K x N rollouts, the same
     replan period); the paper's K*N = 64 is --planner-kw samples=8 --planner-kw replan_every=1."""

@@ -19,6 +19,7 @@ import numpy as np
 from planner_service.model.features import featurize, to_tensors
 from planner_service.planners import register
 from planner_service.planners.base import Planner
+from planner_service.planners.options import Option, OptionSet
 from planner_service.wire import Scene, Target
 
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
@@ -121,17 +122,25 @@ class ImitationPlanner(Planner):
                       compute_ms=(time.perf_counter() - t0) * 1e3)
 
 
-@register("il")
+def _il_options() -> OptionSet:
+    return OptionSet({"speed_step": Option("speed_step", "int", 0, lo=0, hi=7)}, checkpoint=True)  # as ImitationPlanner
+
+
+def _no_options() -> OptionSet:
+    return OptionSet({}, checkpoint=True)
+
+
+@register("il", options=_il_options)
 def _il(**kw: Any) -> Planner:
     return ImitationPlanner("il", **kw)
 
 
-@register("il_unimodal")
+@register("il_unimodal", options=_il_options)
 def _il_unimodal(**kw: Any) -> Planner:
     return ImitationPlanner("il_unimodal", **kw)
 
 
-@register("plant")
+@register("plant", options=_no_options)
 def _plant(**kw: Any) -> Planner:
     """PlanT (Renz et al. 2022), the paper's sixth baseline: an object-level transformer trained
     by imitation (planner_service/plant/); checkpoint: planner_service/checkpoints/plant.pt."""

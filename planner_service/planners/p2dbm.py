@@ -15,7 +15,7 @@ from typing import Any, Mapping
 from planner_service.planners import register
 from planner_service.planners.base import Planner
 from planner_service.planners.learned import CHECKPOINT_DIR
-from planner_service.planners.search.config import DEFAULT_CHECKPOINT, P2DBMConfig
+from planner_service.planners.search.config import DEFAULT_CHECKPOINT, P2DBMConfig, search_options
 
 __all__ = ["BENCHMARK", "DEFAULT_CHECKPOINT", "P2DBMConfig", "PRESETS", "Preset", "ROUTEFRAME_CHECKPOINT", "build"]
 
@@ -65,4 +65,5 @@ def build(preset: Preset, **kw: Any) -> Planner:
 
 
 for _preset in PRESETS.values():
-    register(_preset.name)(lambda preset=_preset, **kw: build(preset, **kw))
+    register(_preset.name, options=lambda preset=_preset: search_options(preset.settings))(
+        lambda preset=_preset, **kw: build(preset, **kw))

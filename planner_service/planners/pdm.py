@@ -29,6 +29,7 @@ from planner_service import kinematics
 from planner_service.geometry import boxes_overlap
 from planner_service.planners import register
 from planner_service.planners.base import Planner
+from planner_service.planners.options import OptionSet, from_dataclasses
 from planner_service.planners.search.selection import SearchTrace
 from planner_service.wire import Scene, Target, col
 
@@ -375,6 +376,16 @@ def _poses(paths: np.ndarray, po: np.ndarray, s: np.ndarray) -> np.ndarray:
     return a + f * (b - a)
 
 
-@register("pdm")
+PDM_RANGES = {"horizon_s": (0, None, True), "step_s": (0, None, True), "speed_fractions": (0, None, True)}
+"""--planner-kw bounds (PDMConfig.__post_init__ checks the same and step_s <= horizon_s)."""
+
+
+def _pdm_options() -> OptionSet:
+    opts = from_dataclasses(PDMConfig, ranges=PDM_RANGES, sep="/")  # lists as 'a/b/c', as PDMPlanner reads them
+    return OptionSet(opts, lambda kw: PDMConfig(**{k: tuple(map(float, v.split("/"))) if opts[k].kind == "floats"
+                                                   else v for k, v in kw.items()}))
+
+
+@register("pdm", options=_pdm_options)
 def _pdm(**kw: Any) -> Planner:
     return PDMPlanner(**kw)

@@ -3,10 +3,12 @@ nested, built from the flat keys that `--planner-kw KEY=VALUE` gives (`P2DBMConf
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any
+from typing import Any, Mapping
 
 from planner_service.planners.learned import CHECKPOINT_DIR
+from planner_service.planners.options import OptionSet, from_dataclasses
 from planner_service.planners.route_proposals import ProposalConfig, Tracker
+from planner_service.rewards import REWARD_RANGES, RewardConfig
 
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "cpu_multimodal.pt"  # the search's model unless a preset names another
 OTHERS = ("reactive", "open_loop", "constant_velocity")
@@ -128,8 +130,6 @@ class P2DBMConfig:
         """The config from flat keys (`--planner-kw rollout_chunk=16 samples=8 lane_gap=true`):
         each key goes to the part that has it (the search, its profiles, its rollout switches,
         the reward weights); ValueError naming the valid keys for any other."""
-        from planner_service.world_model import RewardConfig  # torch: loaded only when a planner is built
-
         parts: dict[str, dict[str, Any]] = {"": {}, "profiles": {}, "rollout": {}, "reward": {}}
         owner = {**{f.name: "" for f in fields(cls) if f.name not in ("profiles", "rollout")},
                  **{f.name: "profiles" for f in fields(ProposalProfiles)},
@@ -150,3 +150,19 @@ class P2DBMConfig:
         out.update(asdict(self.profiles), **asdict(self.rollout))
         out["reward"] = asdict(self.reward) if self.reward is not None else None
         return out
+
+
+SEARCH_RANGES = {"samples": (1, None), "plan_steps": (1, None), "replan_every": (1, None), "worst_weight": (0, 1),
+                 "follow_gap_m": (0, None), "follow_headway_s": (0, None), "curve_lat_accel_mps2": (0, None),
+                 "rollout_chunk": (0, None), "rollout_threads": (1, None), "reactive_radius_m": (0, None),
+                 "reach_margin_m": (0, None)}
+"""--planner-kw bounds of the fields above (their __post_init__ checks the same)."""
+
+
+def search_options(settings: Mapping[str, Any] | None = None) -> OptionSet:
+    """Every flat key of P2DBMConfig.of, typed, with a preset's `settings` as the defaults; the
+    whole configuration is checked by building it (torch-free)."""
+    settings = dict(settings or {})
+    opts = from_dataclasses(P2DBMConfig, ProposalProfiles, RolloutSwitches, RewardConfig,
+                            ranges={**SEARCH_RANGES, **REWARD_RANGES}, choices={"others": OTHERS}, defaults=settings)
+    return OptionSet(opts, lambda kw: P2DBMConfig.of(**{**settings, **kw}), checkpoint=True)
