@@ -133,15 +133,24 @@ def names() -> list[str]:
 def select(spec: str) -> list[str]:
     """'all' or 'a,b' -> scenario names, where an entry may also be a scenario folder (a path
     to a folder with a scenario.toml, e.g. from `p2dbm scenario new`: returned as its resolved
-    path); ValueError naming the unknown ones and the valid ones."""
+    path) or a folder of scenario folders (every one of them, sorted; e.g. the held-out
+    family's, sumo_scenarios/heldout.py); ValueError naming the unknown ones and the valid ones."""
     valid = names()
     chosen = valid if spec == "all" else [s.strip() for s in spec.split(",") if s.strip()]
+    chosen = [c for s in chosen for c in (_folders_in(s) or [s])]
     out = [s if s in valid else str(Path(s).resolve()) if is_folder(s) else None for s in chosen]
     bad = [s for s, o in zip(chosen, out) if o is None]
     if bad or not chosen:
         raise ValueError(f"unknown scenario(s) {', '.join(bad) or '(none)'}; valid: {', '.join(valid)}, "
-                         "or a folder with a scenario.toml (p2dbm scenario new)")
+                         "a folder with a scenario.toml (p2dbm scenario new), or a folder of such folders")
     return out  # type: ignore[return-value]
+
+
+def _folders_in(spec: str) -> list[str]:
+    """The scenario folders directly under `spec` when it is a folder of them (not itself one)."""
+    if spec in names() or is_folder(spec) or not Path(spec).is_dir():
+        return []
+    return [str(p.parent) for p in sorted(Path(spec).glob("*/scenario.toml"))]
 
 
 def is_folder(spec: str | Path) -> bool:
