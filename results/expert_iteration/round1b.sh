@@ -8,7 +8,7 @@
 set -euo pipefail
 DATA=${DATA:-data/collect_search}
 OUT=${OUT:-results/expert_iteration/round1b}
-CK=results/checkpoints
+CK=${CK:-results/checkpoints}
 BASE=planner_service/checkpoints/cpu_multimodal_routeframe_relax.pt
 TARGET=${TARGET:-plan}
 NAME=ei1b_$TARGET
