@@ -9,12 +9,21 @@ Autopilot (reference §7.1), every tick:
      `lookahead_s` elsewhere); if the ego's front half-box (width x `bbox_factor`; the whole
      box while the route shifts the ego sideways, i.e. a lane change) meets another box at
      the same instant: brake,
-  3. a static safety box ahead of the ego: anything inside it: brake.
+  3. a static safety box ahead of the ego: anything inside it: brake,
+  4. stop points on the route as far as the scene sees, beyond the look-ahead of 2 (1 s is
+     14 m at 50 km/h, short of the 32 m a comfortable stop takes): the stop line of a red or
+     yellow light facing the route's way (passed on yellow when stopping before it needs more
+     than `yellow_decel_mps2`, on red more than the ego's brake limit: a driver too close to
+     stop goes on), and every leader, a road user in the route's corridor (the ego's width)
+     moving along it or standing. Each caps the target speed at the speed from which braking
+     at `stop_decel_mps2` ends `stop_margin_m` short of the line, or `leader_gap_m` behind the
+     leader at its speed along the route: the ego slows for a red light or a standing queue
+     as a driver would, and 2 and 3 still brake for whatever it did not foresee.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -31,6 +40,10 @@ CURVE_BASELINE_M = 10.0  # the curvature cap's baseline: at least this long,
 CURVE_BASELINE_S = 2.0  # and as long as 2 s of driving
 MEDIAN_POINTS = 9  # route points (2 m apart) of the heading's median filter
 ACCEL_MPS2 = kinematics.MAX_ACCEL_MPS2  # the ego's acceleration limit, for the extrapolation
+BRAKE_MPS2 = kinematics.MAX_BRAKE_MPS2  # the ego's brake limit: a red light is run only when it cannot stop
+STOP_LAG_MPS = 2.0  # the PID stage (P gain 1.2 /s) runs ~2.5 m/s above a 3 m/s^2 braking profile: aim this much lower
+ALIGNED_COS = math.cos(math.radians(45.0))  # a light or leader within 45 degrees of the route's heading faces its way
+STANDING_MPS = 1.0  # a road user this slow in the route's corridor is a stop point, whatever its heading
 # columns of the other agents: vehicles, then pedestrians (whose columns are the vehicles' first six)
 X, Y, YAW, SPEED, LENGTH, WIDTH = cols("vehicles", *PEDESTRIAN_COLUMNS)
 BOX = cols("vehicles", "x_m", "y_m", "yaw_rad", "length_m", "width_m")
@@ -46,10 +59,16 @@ class AutopilotConfig:
     step_s: float = 0.1
     junction_near_m: float = 10.0
     action_noise: float = 0.0  # std of the noise on the target (m lateral, m/s speed) x 10
+    stop_decel_mps2: float = 3.0  # comfortable braking for a red light or a leader on the route
+    stop_margin_m: float = 2.0  # the ego's front stops about this far short of a red light's stop line
+    leader_gap_m: float = 4.5  # and this far behind a standing leader: beyond the safety box (3.), 2 m + L/2 at rest
+    yellow_decel_mps2: float = 4.5  # a yellow light is run when stopping before its line needs more than this
 
     def __post_init__(self) -> None:
         if self.junction_lookahead_s < 0 or self.lookahead_s < 0 or self.bbox_factor <= 0:
             raise ValueError("look-aheads must be >= 0 and bbox_factor > 0")
+        if self.stop_decel_mps2 <= 0 or self.yellow_decel_mps2 <= 0 or min(self.stop_margin_m, self.leader_gap_m) < 0:
+            raise ValueError("stop_decel_mps2 and yellow_decel_mps2 must be > 0, stop_margin_m and leader_gap_m >= 0")
 
 
 def _route_arrays(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -122,6 +141,82 @@ def _lane_change(xy: np.ndarray, yaw: np.ndarray, v: float, lateral_m: float = 1
         return False
     resid = xy[ahead, 1] - xy[ahead, 0] * np.tan(np.clip(yaw[ahead], -1.4, 1.4) / 2)
     return bool(np.abs(resid).max() > lateral_m)
+
+
+def _project(xy: np.ndarray, s: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length along the route [P] of the nearest route point to each of pts [P, 2] (ego
+    frame), and the distance to it [P] (points beyond the route's ends are far from it)."""
+    a, d = xy[:-1], np.diff(xy, axis=0)  # segments [K, 2]
+    ln2 = np.maximum((d**2).sum(1), 1e-9)
+    u = np.clip((((pts[:, None, :] - a[None]) * d[None]).sum(-1)) / ln2, 0.0, 1.0)  # [P, K]
+    dist = np.hypot(*(a[None] + u[..., None] * d[None] - pts[:, None, :]).transpose(2, 0, 1))
+    k = np.argmin(dist, 1)
+    i = np.arange(len(pts))
+    return s[k] + u[i, k] * np.sqrt(ln2[k]), dist[i, k]
+
+
+def _braking_cap(gap_m: np.ndarray, speed_mps: np.ndarray, decel_mps2: float) -> float:
+    """The speed from which braking at decel_mps2 ends at stop points gap_m ahead (m, margins
+    taken off) that move along the route at speed_mps [P]; STOP_LAG_MPS lower, which the PID
+    stage's lag makes up; inf without stop points."""
+    if len(gap_m) == 0:
+        return math.inf
+    v = np.sqrt(speed_mps**2 + 2.0 * decel_mps2 * np.maximum(gap_m, 0.0))
+    return float(max(np.min(v) - STOP_LAG_MPS, 0.0))
+
+
+def _light_stop_m(scene: Scene, xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, front_m: float,
+                  c: AutopilotConfig) -> np.ndarray:
+    """Distances from the ego's front to the stop lines ahead on the route that it stops at [P]:
+    a light's box whose end lies on the route (within half its lane's width), facing the
+    route's way. Boxes on one stop line are the links of one lane: any green one goes (the
+    box does not say which link the route takes). Red or yellow stops unless stopping needs
+    more than the brake limit or `yellow_decel_mps2`, as a driver goes on when too close."""
+    lights = scene.lights[scene.lights_mask].astype(np.float64)
+    if len(lights) == 0 or len(xy) < 2:
+        return np.zeros(0)
+    lx, ly, lyaw, llen, lw = (lights[:, k] for k in range(5))
+    red, yellow, green = (lights[:, col("lights", k)] > 0.5 for k in ("is_red", "is_yellow", "is_green"))
+    line = np.stack([lx + llen / 2 * np.cos(lyaw), ly + llen / 2 * np.sin(lyaw)], 1)  # [L, 2] the stop line's centre
+    at, off = _project(xy, s, line)
+    heading = np.interp(at, s, np.unwrap(yaw))
+    d = at - front_m
+    on = (off <= lw / 2) & (np.cos(lyaw - heading) > ALIGNED_COS) & (d >= 0.0)
+    v = scene.ego_speed_mps
+    stops = []
+    for i in np.flatnonzero(on):
+        same = on & (np.abs(at - at[i]) < 1.0)  # the links of this stop line
+        if green[same].any() or not (red[same].any() or yellow[same].any()):
+            continue
+        need = v * v / (2.0 * max(d[i], 1e-3))  # the deceleration that stops at the line
+        if need <= (BRAKE_MPS2 if red[same].any() else c.yellow_decel_mps2):
+            stops.append(d[i])
+    return np.asarray(stops, float)
+
+
+def _leaders(scene: Scene, xy: np.ndarray, yaw: np.ndarray, s: np.ndarray, front_m: float,
+             width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Leaders on the route, as far as the scene sees (OBS_RADIUS_M): other road users whose
+    box meets the route's corridor (the ego's width) ahead of the ego's front, moving within
+    45 degrees of the route's heading or standing. Their gaps (m, front to their nearest edge
+    along the route) and speeds along the route (m/s, >= 0)."""
+    m = scene.vehicles_mask.copy()
+    m[0] = False
+    others = scene.vehicles[m][:, : len(PEDESTRIAN_COLUMNS)].astype(np.float64)
+    peds = scene.pedestrians[scene.pedestrians_mask].astype(np.float64)
+    others = np.concatenate([others, peds], 0)
+    if len(others) == 0 or len(xy) < 2:
+        return np.zeros(0), np.zeros(0)
+    at, off = _project(xy, s, others[:, [X, Y]])
+    rel = others[:, YAW] - np.interp(at, s, np.unwrap(yaw))
+    ca, sa = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    half_along = others[:, LENGTH] / 2 * ca + others[:, WIDTH] / 2 * sa
+    half_across = others[:, LENGTH] / 2 * sa + others[:, WIDTH] / 2 * ca
+    gap = at - half_along - front_m
+    speed = others[:, SPEED] * np.cos(rel)
+    lead = ((off <= width_m / 2 + half_across) & (at > front_m) & (at < s[-1])
+            & ((np.cos(rel) > ALIGNED_COS) | (others[:, SPEED] <= STANDING_MPS)))
+    return gap[lead], np.maximum(speed[lead], 0.0)
 
 
 class Autopilot(Planner):
@@ -199,7 +294,14 @@ class Autopilot(Planner):
         near_junction = bool(((np.hypot(jn[:, 0], jn[:, 1]) < c.junction_near_m + v) & (jn[:, 0] > -5.0)).any())
         horizon = c.junction_lookahead_s if near_junction else min(c.lookahead_s, c.junction_lookahead_s)
         brake = self._hazard(scene, xy, yaw, s, max(v_target, 0.0), horizon, _lane_change(xy, yaw, v))
-        speed = 0.0 if brake else v_target
+        # 4. stop points as far as the scene sees, beyond the stopping distance: red / yellow lights, leaders
+        front = float(scene.vehicles[0, col("vehicles", "length_m")]) / 2
+        width = float(scene.vehicles[0, col("vehicles", "width_m")])
+        gaps, speeds = _leaders(scene, xy, yaw, s, front, width)
+        lines = _light_stop_m(scene, xy, yaw, s, front, c)
+        cap = _braking_cap(np.concatenate([gaps - c.leader_gap_m, lines - c.stop_margin_m]),
+                           np.concatenate([speeds, np.zeros(len(lines))]), c.stop_decel_mps2)
+        speed = 0.0 if brake else min(v_target, cap)
         aim = _interp_route(xy, yaw, s, np.array([max(v * c.aim_time_s, 2.0)]))[0]
         yaw_t = (aim[2] + math.pi) % (2 * math.pi) - math.pi
         x_t, y_t = float(aim[0]), float(aim[1])
@@ -226,8 +328,8 @@ class DataPolicy(Autopilot):
     def reset(self, run_id: str, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         la = float(self.rng.uniform(0.0, 3.0) + 0.055)
-        self.config = AutopilotConfig(junction_lookahead_s=la, lookahead_s=min(1.0, la),
-                                      bbox_factor=float(self.rng.choice([1.0, 3.0])), action_noise=0.01)
+        self.config = replace(self.config, junction_lookahead_s=la, lookahead_s=min(1.0, la),
+                              bbox_factor=float(self.rng.choice([1.0, 3.0])), action_noise=0.01)
 
 
 @register("data_policy")
