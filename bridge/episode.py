@@ -31,6 +31,7 @@ from bridge.drivers import SUMO_PLANNER, PlannerDrives, SumoDrives
 from bridge.ego import EgoParams, EgoState
 from bridge.realtime import LatencyDrives, RealtimeDrives
 from bridge.roadmap import RoadMap, RoutePath, route_polyline
+from bridge.route_score import RouteScore, stop_lines
 from bridge.rules import (STATIC_SPEED_MPS, OutcomeTracker, RuleConfig, collision_geometry, ego_hits, goal_distance,
                           waiting_reason)
 from bridge.scene_builder import IdTable, RawState, build_scene
@@ -108,9 +109,13 @@ class EpisodeResult:
     config: dict[str, Any]  # episode, ego, rules, scenario and planner info
     wall: WallStats
     crash: dict[str, Any] | None = None  # a crash: where the first road user it hit was (rules.collision_geometry)
+    score: dict[str, Any] | None = None  # route scoring only: RC, IP, DS and the infractions (bridge/route_score.py)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        if d["score"] is None:  # an outcome-scored episode's document is as it was before route scoring
+            del d["score"]
+        return d
 
 
 def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = (), scenario: Any | None = None,
@@ -160,7 +165,9 @@ class _Episode:
         self.world, self.roadmap, self.route = world, roadmap, route
         self.run_id = cfg.run_id or f"{scen.name}-s{cfg.seed}-{cfg.planner}"
         self.dt_s = cfg.dt_s
-        self.tracker = OutcomeTracker(rules)
+        route_mode = getattr(scen, "scoring", "outcome") == "route"
+        self.tracker = OutcomeTracker(rules, collisions_end=not route_mode)
+        self.score = _route_score(scen, route) if route_mode else None
         self.ids = IdTable()
         self.config: dict[str, Any] = {}
         self.ego = EgoState(0.0, 0.0, 0.0, 0.0)
@@ -243,6 +250,8 @@ class _Episode:
         peds = ego_hits(ego_box, raw.pedestrians[:, PEDESTRIAN_BOX])
         boxes = [raw.veh_ids[1 + i] for i in ego_hits(ego_box, raw.veh[1:, VEHICLE_BOX])] + [f"pedestrian{i}" for i in peds]
         hits = sumo + boxes
+        if self.score is not None:
+            self._score(raw, sumo, boxes, peds)
         if hits and self.crash is None:
             first = sorted(set(hits))[0]  # the one the outcome's detail names first
             rows = {**dict(zip(raw.veh_ids, raw.veh)), **{f"pedestrian{i}": raw.pedestrians[i] for i in peds}}
@@ -264,6 +273,17 @@ class _Episode:
                                    self.roadmap.lateral_offset(ego.x_m, ego.y_m), waiting_for=waiting,
                                    route_end_m=self.world.ego_edge_left_m(self.scen.ego_route[-1]))
 
+    def _score(self, raw: RawState, sumo: list[str], boxes: list[str], peds: np.ndarray) -> None:
+        """Route scoring's tick: progress, collisions by kind and stable id, stop lines crossed."""
+        ego, w = self.ego, self.world
+        names = dict(zip((f"pedestrian{i}" for i in range(len(raw.pedestrians))),
+                         w.pedestrian_ids_near(ego.x_m, ego.y_m, OBS_RADIUS_M))) if len(peds) else {}
+        hits = [(names.get(h, h), "pedestrian" if h in names or w.is_person(h) else "vehicle") for h in sumo + boxes]
+        half = self.cfg.ego.length_m / 2
+        front = (ego.x_m + half * math.cos(ego.yaw_rad), ego.y_m + half * math.sin(ego.yaw_rad))
+        self.score.update(self.t_s, (ego.x_m, ego.y_m), front, ego.speed_mps, hits,
+                          lambda tls, i: w.light_states([tls])[tls][i])
+
     def result(self, outcome: str, detail: str) -> EpisodeResult:
         t = self.t_s
         lat = self.latencies_ms
@@ -276,7 +296,13 @@ class _Episode:
             config=self.config,
             wall=WallStats(latency_ms_p50=round(_percentile(lat, 50), 4), latency_ms_p99=round(_percentile(lat, 99), 4),
                            planner_stats=self.driver.stats()),
-            crash=self.crash if outcome == "crash" else None)
+            crash=self.crash if outcome == "crash" else None,
+            score=self.score.summary(outcome) if self.score is not None else None)
+
+
+def _route_score(scen: Any, route: RoutePath) -> RouteScore:
+    goal = int(np.argmin(((route.xy - np.asarray(scen.goal_xy_m)) ** 2).sum(1)))
+    return RouteScore(route.xy, route.s, goal, tuple(scen.ego_route), stop_lines(scen.net_file))
 
 
 def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_info: dict) -> dict[str, Any]:
@@ -286,7 +312,8 @@ def _episode_config(cfg: EpisodeConfig, scen: Any, rules: RuleConfig, planner_in
     return {"episode": episode, "ego": asdict(cfg.ego),
             "rules": asdict(rules), "planner": planner_info,
             "scenario": {"name": scen.name, "ego_route": list(scen.ego_route), "goal_xy_m": list(scen.goal_xy_m),
-                         "warmup_s": scen.warmup_s}}
+                         "warmup_s": scen.warmup_s,
+                         **({"scoring": scen.scoring} if getattr(scen, "scoring", "outcome") != "outcome" else {})}}
 
 
 def _call(hooks: Sequence[Any], name: str, *args: Any) -> None:

@@ -32,6 +32,10 @@ from planner_service import planners
 
 CSV_FIELDS = ("planner", "scenario", "seed", "outcome", "sim_time_s", "distance_m", "mean_speed_mps",
               "min_gap_m", "conflict_ttc_s", "conflict_gap_m", "latency_ms_p50", "latency_ms_p99", "detail")
+SCORE_FIELDS = ("driving_score", "route_completion", "infraction_penalty",
+                *(f"n_{k}" for k in ("collision_pedestrian", "collision_vehicle", "collision_static", "red_light",
+                                     "stop_sign")))
+"""results.csv's route-scoring columns (bridge/route_score.py), written only when some episode has a score."""
 RATE_COLUMNS = ("success", "static", "crash", "offroad", "timeout")
 BACKENDS = ("process", "ray")
 REMOTE_TIMEOUT_S = 60.0
@@ -261,8 +265,9 @@ def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
     """results.csv (one row per episode), summary.md and summary.png (bridge.summary)."""
     rows = sorted(results, key=lambda r: (r["planner"], r["scenario"], r["seed"]))
     csv_path = out_dir / "results.csv"
+    scored = any(r.get("score") for r in rows)
     with csv_path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS[:-1] + (SCORE_FIELDS if scored else ()) + CSV_FIELDS[-1:])
         w.writeheader()
         for r in rows:
             wall, stats = r.get("wall", {}), r.get("stats") or {}
@@ -272,9 +277,19 @@ def write_results(results: list[dict], out_dir: Path) -> tuple[Path, Path]:
                         "conflict_ttc_s": _conflict(stats, "conflict_ttc_s"),
                         "conflict_gap_m": _conflict(stats, "conflict_gap_m"),
                         "latency_ms_p50": wall.get("latency_ms_p50", ""),
-                        "latency_ms_p99": wall.get("latency_ms_p99", ""), "detail": r.get("detail", "")})
+                        "latency_ms_p99": wall.get("latency_ms_p99", ""), "detail": r.get("detail", ""),
+                        **(_score_cells(r.get("score")) if scored else {})})
     md_path, _, _ = summarize([csv_path], out_dir, title=f"Outcome summary: {out_dir}")
     return csv_path, md_path
+
+
+def _score_cells(score: dict | None) -> dict:
+    """A route-scored episode's results.csv cells; blank for one without a score (an error, a suite episode)."""
+    if not score:
+        return {k: "" for k in SCORE_FIELDS}
+    return {"driving_score": score["driving_score"], "route_completion": score["route_completion"],
+            "infraction_penalty": score["infraction_penalty"],
+            **{f"n_{k}": n for k, n in score["infractions"].items() if f"n_{k}" in SCORE_FIELDS}}
 
 
 def _blank(v: object) -> object:

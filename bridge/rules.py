@@ -57,6 +57,7 @@ class OutcomeTracker:
     standing_s: float = 0.0  # standing in all
     outcome: str | None = None
     detail: str = ""
+    collisions_end: bool = True  # False: a collision is no outcome (route scoring, bridge/route_score.py)
 
     def update(self, t_s: float, dt_s: float, speed_mps: float, goal_dist_m: float,
                collided_with: list[str], lane_offset_m: float, waiting_for: str = "",
@@ -70,7 +71,7 @@ class OutcomeTracker:
         self.standing_s = self.standing_s + dt_s if standing else 0.0
         self.static_s = self.static_s + dt_s if standing and not waiting_for else 0.0
         radius = self.cfg.success_radius_m
-        if collided_with:
+        if collided_with and self.collisions_end:
             self.outcome, self.detail = "crash", f"collided with {', '.join(sorted(set(collided_with)))}"
         elif lane_offset_m > self.cfg.offroad_margin_m:
             self.outcome, self.detail = "offroad", f"{lane_offset_m:.1f} m outside the nearest lane"

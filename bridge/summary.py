@@ -26,6 +26,14 @@ PAPER_TABLE_I = {  # planner -> (row name in the paper, success, its se, static,
     "data_policy": ("Data Policy", 68.0, None, 12.5, None, 19.5, None),
     "autopilot": ("Autopilot", 85.5, None, 1.5, None, 13.0, None),
 }
+PAPER_TABLE_II = {  # planner -> (row name in the paper, DS, se, RC, se, IP, se); CARLA Longest6, 36 routes x 5 seeds
+    "p2dbm": ("P2DBM", 51.0, 1.2, 89.2, 1.7, 0.582, 0.010),
+    "autopilot": ("autopilot", 44.6, 1.6, 84.0, 1.1, 0.546, 0.040),
+    "plant": ("PlanT", 37.1, 1.4, 86.1, 1.5, 0.457, 0.017),
+    "il": ("multimodal IL", 48.4, 2.6, 83.3, 2.1, 0.603, 0.021),
+}
+SCORE_KEYS = ("driving_score", "route_completion", "infraction_penalty")
+INFRACTION_KEYS = ("collision_pedestrian", "collision_vehicle", "collision_static", "red_light", "stop_sign")
 CONFLICT_KEYS = ("conflict_ttc_s", "conflict_gap_m")
 ORDER = ("p2dbm", "p2dbm_route", "open_loop", "il", "il_unimodal", "cvae", "pdm", "autopilot", "data_policy", "sumo")
 
@@ -73,7 +81,9 @@ def load_rows(paths: list[Path]) -> tuple[list[dict], list[str]]:
                                                           ("sim_time_s", "mean_speed_mps", "min_gap_m",
                                                            "latency_ms_p50", "latency_ms_p99")},
                              # inf: no conflict in the episode; None: run before the statistic existed
-                             **{k: _num(r.get(k, ""), inf_ok=True) for k in CONFLICT_KEYS}})
+                             **{k: _num(r.get(k, ""), inf_ok=True) for k in CONFLICT_KEYS},
+                             # route scoring (town routes); None: an outcome-scored episode
+                             **{k: _num(r.get(k, "")) for k in (*SCORE_KEYS, *(f"n_{k}" for k in INFRACTION_KEYS))}})
     return rows, notes
 
 
@@ -115,7 +125,7 @@ def summary_markdown(rows: list[dict], title: str = "Benchmark summary") -> str:
     order = planner_order(by_p)
     seeds = sorted({r["seed"] for r in rows})
     scen = sorted({r["scenario"] for r in rows})
-    lines = [f"# {title}", "",
+    lines = [f"# {title}", "", *driving_score_markdown(rows),
              f"{len(rows)} episodes; {len(scen)} scenarios; seeds {_seed_text(seeds)}. Rates in % of episodes, "
              "± the standard error across traffic seeds (each seed's rate over its scenarios). The paper's numbers "
              "(Table I, CARLA merges) are ± the standard error across 3 model seeds; `other` = planner_unavailable "
@@ -163,6 +173,53 @@ def summary_markdown(rows: list[dict], title: str = "Benchmark summary") -> str:
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
+
+
+def mean_with_se(rows: list[dict], key: str) -> tuple[float, float]:
+    """(mean over episodes, standard error across seeds of each seed's mean over its episodes)."""
+    by_seed: dict[int, list[float]] = defaultdict(list)
+    for r in rows:
+        by_seed[r["seed"]].append(r[key])
+    per_seed = [statistics.mean(v) for v in by_seed.values()]
+    se = statistics.stdev(per_seed) / math.sqrt(len(per_seed)) if len(per_seed) > 1 else float("nan")
+    return statistics.mean(r[key] for r in rows), se
+
+
+def driving_score_markdown(rows: list[dict]) -> list[str]:
+    """Table II's form for the route-scored episodes among rows (town routes); [] if none."""
+    scored = [r for r in rows if r.get("driving_score") is not None]
+    if not scored:
+        return []
+    by_p: dict[str, list[dict]] = defaultdict(list)
+    for r in scored:
+        by_p[r["planner"]].append(r)
+    routes = sorted({r["scenario"] for r in scored})
+    seeds = sorted({r["seed"] for r in scored})
+    out = ["## Driving score (Table II)", "",
+           f"{len(scored)} route-scored episodes; {len(routes)} routes; seeds {_seed_text(seeds)}. DS = RC x IP "
+           "(bridge/route_score.py): RC, the share of the route driven, %; IP, the product of the Leaderboard's "
+           "coefficients per infraction (pedestrian 0.50, vehicle 0.60, static 0.65, red light 0.70, stop sign 0.80); "
+           "means over episodes ± the standard error across seeds. Infractions: counts over all episodes. The "
+           "paper's numbers are CARLA Longest6 (36 routes x 5 seeds).", "",
+           "| planner | episodes | DS | RC | IP | ped. | veh. | static | red light | stop sign | "
+           "paper: DS / RC / IP |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for p in planner_order(by_p):
+        rs = by_p[p]
+        cells = []
+        for k, nd in zip(SCORE_KEYS, (1, 1, 3)):
+            m, se = mean_with_se(rs, k)
+            cells.append(f"{m:.{nd}f} ± {_fmt(se, nd)}")
+        counts = [str(int(sum(r.get(f"n_{k}") or 0 for r in rs))) for k in INFRACTION_KEYS]
+        out.append(f"| `{p}` | {len(rs)} | " + " | ".join(cells + counts) + f" | {_paper_ii_cell(p)} |")
+    return out + [""]
+
+
+def _paper_ii_cell(p: str) -> str:
+    if p not in PAPER_TABLE_II:
+        return "–"
+    name, ds, ds_se, rc, rc_se, ip, ip_se = PAPER_TABLE_II[p]
+    return f"{ds:.1f} ± {ds_se:.1f} / {rc:.1f} ± {rc_se:.1f} / {ip:.3f} ± {ip_se:.3f} ({name})"
 
 
 def _conflict_cell(xs: list[float | None]) -> str:

@@ -238,6 +238,15 @@ class SumoWorld:
             rows.append((px - length / 2 * math.cos(yaw), py - length / 2 * math.sin(yaw), yaw, p.getSpeed(pid), length, width))
         return np.asarray(rows, float).reshape(-1, 6)
 
+    def pedestrian_ids_near(self, x: float, y: float, radius_m: float) -> list[str]:
+        """The SUMO ids of `pedestrians_near`'s rows, in the same order."""
+        p = self.ls.person
+        return [pid for pid in p.getIDList() if (p.getPosition(pid)[0] - x) ** 2 + (p.getPosition(pid)[1] - y) ** 2
+                <= radius_m**2]
+
+    def is_person(self, sumo_id: str) -> bool:
+        return sumo_id in self.ls.person.getIDList()
+
     def light_states(self, tls_ids: list[str]) -> dict[str, str]:
         tl = self.ls.trafficlight
         return {t: tl.getRedYellowGreenState(t) for t in tls_ids}

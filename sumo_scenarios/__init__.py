@@ -26,6 +26,10 @@ scenario.toml schema (world frame of the net, metres, seconds):
     [[pedestrians]]                    # optional
     edges = ["eb_in", "eb_out"]
     rate_pps = 0.05
+    [scoring]                          # optional
+    mode = "outcome"                   # "outcome" (Table I: the first collision ends the episode) or
+                                       # "route" (Table II: driving score, collisions are infractions;
+                                       # bridge/route_score.py)
 
 A scenario folder of one's own (`p2dbm scenario new`) has the same schema, plus optionally
 `net_file = "net.net.xml"` (top level) and `traffic.route_files = ["demand.rou.xml"]` (the
@@ -40,6 +44,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
 DEPART_SPEEDS = ("desired", "max", "speedLimit", "random", "avg", "last")
+SCORING_MODES = ("outcome", "route")
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -103,6 +108,7 @@ class Scenario:
     flows: tuple[Flow, ...] = ()
     pedestrians: tuple[PedestrianFlow, ...] = ()
     route_files: tuple[Path, ...] = ()         # a network's own demand (SUMO route files), loaded beside the flows
+    scoring: str = "outcome"                   # SCORING_MODES: Table I's outcome, or Table II's driving score
 
     def __post_init__(self) -> None:
         _check(bool(self.name), "name must not be empty")
@@ -120,6 +126,7 @@ class Scenario:
         _check_range(self.min_gap_range_m, 0.0, 20.0, "min_gap_range_m")
         _check(len(self.flows) > 0 or len(self.route_files) > 0,
                "a merge scenario needs at least one traffic flow (or route_files)")
+        _check(self.scoring in SCORING_MODES, f"scoring mode must be one of {', '.join(SCORING_MODES)}, got {self.scoring!r}")
         for f in self.route_files:
             _check(Path(f).is_file(), f"route file {f} does not exist")
         _check(self.net_file.is_file(), f"network file {self.net_file} is missing (run python -m sumo_scenarios.generate)")
@@ -183,6 +190,8 @@ def _from_dict(name: str, folder: Path, d: dict) -> Scenario:
     peds = tuple(PedestrianFlow(edges=tuple(p["edges"]), rate_pps=float(p["rate_pps"])) for p in d.get("pedestrians", []))
     if "route_files" in traffic:
         optional["route_files"] = tuple(folder / str(f) for f in traffic["route_files"])
+    if "scoring" in d:
+        optional["scoring"] = str(d["scoring"].get("mode", "outcome"))
     return Scenario(
         name=name, description=str(d["description"]), folder=folder, net_file=folder / str(d.get("net_file", "net.net.xml")),
         ego_route=tuple(ego["route"]), ego_depart_lane=int(ego["depart_lane"]),
