@@ -164,17 +164,35 @@ VARIANTS = {
     "chunked + reactive_radius_m=60": ({"rollout_chunk": 16, "reactive_radius_m": 60.0}, False),
     "chunked + reach_margin_m=10": ({"rollout_chunk": 16, "reach_margin_m": 10.0}, False),
     "chunked + reach_margin_m=10 + freeze_far": ({"rollout_chunk": 16, "reach_margin_m": 10.0, "freeze_far": True}, False),
+    # reuse across replans and successive halving (docs/experiments/replan-speed-reuse.md)
+    "warm_plan": ({"warm_plan": True}, False),
+    "warm_modes": ({"warm_modes": True}, False),
+    "halve_after=2 keep=4": ({"halve_after": 2, "halve_keep": 4}, False),
+    "halve_after=4 margin=5": ({"halve_after": 4, "halve_margin": 5.0}, False),
+    "halve_after=4 keep=4": ({"halve_after": 4, "halve_keep": 4}, False),
+    "warm_plan + warm_modes + halve_after=4 keep=4": ({"warm_plan": True, "warm_modes": True, "halve_after": 4,
+                                                       "halve_keep": 4}, False),
+    "freeze_far + halve_after=4 margin=5": ({"rollout_chunk": 16, "reach_margin_m": 10.0, "freeze_far": True,
+                                             "halve_after": 4, "halve_margin": 5.0}, False),
 }
+NOISE = "exact, seed + 1"
+"""The exact search with the next seed's draws of the others' modes: how often the exact search
+agrees with itself (the floor an approximation's agreement is read against)."""
 
 
 def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: int, seed: int = 0,
              base: dict | None = None) -> dict:
     """Every scene once per configuration, interleaved (same load): the replan's wall and CPU
     ms, the chosen ego mode against the exact (default) configuration's on the same scene and
-    seed, and the largest difference of the candidates' values."""
+    seed, and the largest difference of the candidates' values (over the exact one's candidates).
+    A warm_plan / warm_modes configuration first replans on the scene 0.1 s earlier (fixtures.scenes.
+    predecessor, constant velocity; untimed), then on the scene with the seed's own draws."""
+    import torch
+
+    from fixtures.scenes import predecessor
     from planner_service import planners
 
-    configs = {"exact": {}, **{k: {**kw, "rollout_threads": threads} for k, (kw, _) in VARIANTS.items()}}
+    configs = {"exact": {}, NOISE: {}, **{k: {**kw, "rollout_threads": threads} for k, (kw, _) in VARIANTS.items()}}
     made = {k: planners.make("p2dbm", checkpoint=checkpoint, samples=samples, plan_steps=steps, **(base or {}), **kw)
             for k, kw in configs.items()}
     rows: dict = {k: {"wall": [], "cpu": [], "best": [], "diff": []} for k in configs}
@@ -184,7 +202,10 @@ def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: 
     for s in scenes:
         ref = None
         for k, pl in made.items():
-            pl.reset("v", seed)
+            pl.reset("v", seed + (k == NOISE))
+            if configs[k].get("warm_plan") or configs[k].get("warm_modes"):
+                pl.search(predecessor(s))
+                pl._gen = torch.Generator().manual_seed(seed)  # this scene's draws as the exact one's
             c0, t0 = time.process_time(), time.perf_counter()
             best, values, _ = pl.search(s)
             r = rows[k]
@@ -192,11 +213,12 @@ def variants(checkpoint: Path, scenes: list, threads: int, samples: int, steps: 
             r["cpu"].append((time.process_time() - c0) * 1e3)
             ref = ref or (best, values)
             r["best"].append(best == ref[0])
-            r["diff"].append(float(np.abs(values - ref[1]).max()))
+            r["diff"].append(float(np.abs(values[:len(ref[1])] - ref[1]).max()))
     base = np.median(rows["exact"]["wall"])
-    return {k: {"p50_ms": float(np.median(r["wall"])), "cpu_p50_ms": float(np.median(r["cpu"])),
-                "speedup": float(base / np.median(r["wall"])), "agreement": float(np.mean(r["best"])),
-                "max_value_diff": max(r["diff"]), "exact": k == "exact" or VARIANTS[k][1]}
+    return {k: {"p50_ms": float(np.median(r["wall"])), "p99_ms": float(np.percentile(r["wall"], 99)),
+                "cpu_p50_ms": float(np.median(r["cpu"])), "speedup": float(base / np.median(r["wall"])),
+                "agreement": float(np.mean(r["best"])), "max_value_diff": max(r["diff"]),
+                "exact": k == "exact" or (k != NOISE and VARIANTS[k][1])}
             for k, r in rows.items()}
 
 
@@ -276,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
         out["variants"] = variants(ckpt_path, vs, args.threads, samples, steps, base=keep)
         say(f"  configurations, each of {len(vs)} scenes once, interleaved (seed 0):")
         for k, r in out["variants"].items():
-            say(f"    {k:<32} p50 {r['p50_ms']:8.1f} ms (CPU {r['cpu_p50_ms']:.0f})  x{r['speedup']:.2f}  "
+            say(f"    {k:<40} p50 {r['p50_ms']:8.1f} ms p99 {r['p99_ms']:8.1f} (CPU {r['cpu_p50_ms']:.0f})  x{r['speedup']:.2f}  "
                 f"{'exact' if r['exact'] else 'approx'}: same ego mode as exact on {100 * r['agreement']:.0f} %, "
                 f"values within {r['max_value_diff']:.2g}")
     out["load_avg_1min"] = [round(load0, 2), round(os.getloadavg()[0], 2)]

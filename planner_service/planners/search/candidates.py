@@ -117,10 +117,17 @@ def _hold_to(plans: np.ndarray, length: int) -> np.ndarray:
 
 
 def propose(fc: Forecast, scene: Scene, cfg: P2DBMConfig, scale: float, step_s: float, gen: Any,
-            sources: tuple[Source, ...] = SOURCES) -> Candidates:
+            sources: tuple[Source, ...] = SOURCES, extra: Proposed | None = None,
+            carry: Callable[[Any], Any] | None = None) -> Candidates:
+    """extra: one more proposal, after every source's (warm_plan: the previous replan's plan);
+    carry(draws [N, A]) -> draws: the others' modes carried over from the previous replan."""
     N, T = cfg.samples, cfg.plan_steps
     draws = torch.multinomial(fc.probs, N, replacement=True, generator=gen).T  # [N, A] others' modes
+    if carry is not None:
+        draws = carry(draws)
     found = [p for p in (source(scene, fc, cfg, scale, step_s) for source in sources) if p is not None]
+    if extra is not None:
+        found.append(extra)
     learned = [p for p in found if p.ego_modes is not None]
     props = [p.plans for p in found if p.ego_modes is None]
     length = max(p.plans.shape[1] for p in found)

@@ -83,7 +83,29 @@ class RolloutSwitches:
     with their keys and values of the t = 0 pass, and have no slots of their own. Its price:
     tests/test_search_switches.py, benchmarks/bench_replan.py."""
 
+    warm_plan: bool = False
+    """Reuse across replans (off): the previous replan's chosen plan, shifted by the time since
+    it and re-expressed in the current ego frame, is one more candidate (a proposal: its
+    rollouts replay it; it comes last, so the other candidates keep their indices). Used where
+    the previous replan is less than `plan_steps` model steps old. Its price:
+    tests/test_search_reuse.py, benchmarks/bench_replan.py."""
+    warm_modes: bool = False
+    """Reuse across replans (off): every vehicle seen at the previous replan (as warm_plan says
+    when) keeps the modes sampled for it then (matched by vehicle id; new vehicles draw theirs):
+    the others' futures stay the same hypotheses from one replan to the next."""
+    halve_after: int = 0
+    """Approximation (0 = off): successive halving. After this many rollout steps, every
+    candidate's partial value (its discounted return so far, blended with its worst sample's as
+    worst_weight says) is compared with the best one's; candidates more than `halve_margin`
+    below it (and, with halve_keep, all but the best halve_keep) leave the model's batch. A
+    dropped candidate's value is its partial value, capped below every kept one's final value,
+    so it is never chosen. Its price: tests/test_search_reuse.py, benchmarks/bench_replan.py."""
+    halve_margin: float = 5.0  # ... in return units (a collision costs 20: a quarter of the samples colliding)
+    halve_keep: int = 0  # ... and at most this many candidates go on (0 = no cap)
+
     def __post_init__(self) -> None:
+        if self.halve_after < 0 or self.halve_margin < 0 or self.halve_keep < 0:
+            raise ValueError("halve_after, halve_margin and halve_keep must be >= 0")
         if self.rollout_chunk < 0 or self.rollout_threads < 1 or self.reactive_radius_m < 0 or self.reach_margin_m < 0:
             raise ValueError("rollout_chunk, reactive_radius_m and reach_margin_m must be >= 0, rollout_threads >= 1")
         if self.freeze_far and not (self.reactive_radius_m or self.reach_margin_m):
@@ -155,7 +177,8 @@ class P2DBMConfig:
 SEARCH_RANGES = {"samples": (1, None), "plan_steps": (1, None), "replan_every": (1, None), "worst_weight": (0, 1),
                  "follow_gap_m": (0, None), "follow_headway_s": (0, None), "curve_lat_accel_mps2": (0, None),
                  "rollout_chunk": (0, None), "rollout_threads": (1, None), "reactive_radius_m": (0, None),
-                 "reach_margin_m": (0, None)}
+                 "reach_margin_m": (0, None), "halve_after": (0, None), "halve_margin": (0, None),
+                 "halve_keep": (0, None)}
 """--planner-kw bounds of the fields above (their __post_init__ checks the same)."""
 
 

@@ -22,10 +22,12 @@ from planner_service.world_model import advance, constant_velocity_step, replay_
 
 
 def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str, step_s: float,
-             judge: Any = None, cfg: RolloutSwitches = RolloutSwitches()) -> Any:
+             judge: Any = None, cfg: RolloutSwitches = RolloutSwitches(), halve: Any = None) -> Any:
     """-> states [T, B, A, 7]: the rolled-out scene after every step (scaled ego frame).
     With a `judge`, a rollout that has collided leaves the model's batch (exact: nothing after
-    its collision counts); its later states repeat its last one."""
+    its collision counts); its later states repeat its last one. With `halve` (successive
+    halving, cfg.halve_after steps): halve(states so far [t, B, A, 7]) -> [B] bool, the
+    rollouts that go on; the others leave the batch as collided ones do."""
     f = fc.feats
     B, A = cand.z.shape
     vmask = f["veh_mask"].expand(B, -1)
@@ -53,6 +55,8 @@ def simulate(model: Any, fc: Forecast, cand: Candidates, steps: int, others: str
         out.append(veh)
         if judge is not None:
             alive = alive & ~judge.collided(prev, veh, vmask, t)
+        if halve is not None and t + 1 == cfg.halve_after and t + 1 < steps:
+            alive = alive & halve(torch.stack(out))
     return torch.stack(out)
 
 
