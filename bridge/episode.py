@@ -128,7 +128,7 @@ def run_episode(cfg: EpisodeConfig, planner: Any | None, hooks: Sequence[Any] = 
     scen = scenario if scenario is not None else sumo_scenarios.load(cfg.scenario)
     time_limit = float(cfg.time_limit_s or scen.time_limit_s)
     rules = RuleConfig(static_limit_s=scen.static_limit_s, time_limit_s=time_limit,
-                       wait_limit_s=max(RuleConfig.wait_limit_s, scen.static_limit_s))
+                       wait_limit_s=max(getattr(scen, "wait_limit_s", RuleConfig.wait_limit_s), scen.static_limit_s))
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="p2dbm-") as tmp:
         # traffic for at least the scenario's own limit: a shorter --time-limit replays the

@@ -14,8 +14,8 @@ Infractions, checked every tick (world frame):
         SUMO's town has no walls or poles, and leaving the road is where a CARLA car meets them
     red_light  the ego's front crosses the stop line of a lane whose light is red for the
         ego's next edge (for every link, off the route)
-    stop_sign  the ego's front crosses the stop line of a stop-controlled lane (priority_stop)
-        without having stood (<= 1 km/h) within STOP_ZONE_M before it
+    stop_sign  the ego's front crosses the stop line of a stop-controlled lane (priority_stop or
+        allway_stop) without having stood (<= 1 km/h) within STOP_ZONE_M before it
 
 An episode still ends where the ego is blocked (the outcome rules, bridge/rules.py: static),
 when it leaves the road, at the goal or at the time limit; RC is then what it drove.
@@ -69,7 +69,7 @@ class StopLines:
 
 
 def stop_lines(net_file: Path) -> StopLines:
-    """Every car lane that ends at a traffic light or a stop sign (SUMO link state 's')."""
+    """Every car lane that ends at a traffic light or a stop sign (SUMO link state 's', or 'w' at an all-way stop)."""
     from bridge.roadmap import read_net  # lazy: sumolib through the roadmap's cache
 
     net = read_net(str(Path(net_file).resolve()))
@@ -80,7 +80,7 @@ def stop_lines(net_file: Path) -> StopLines:
                 continue
             out = lane.getOutgoing()
             tls = tuple((c.getTo().getID(), c.getTLSID(), int(c.getTLLinkIndex())) for c in out if c.getTLSID())
-            stop = any(not c.getTLSID() and c.getState() == "s" for c in out)
+            stop = any(not c.getTLSID() and c.getState() in "sw" for c in out)  # stop sign, all-way stop
             if not tls and not stop:
                 continue
             shape = np.asarray(lane.getShape(), float)

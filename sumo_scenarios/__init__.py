@@ -8,6 +8,7 @@ scenario.toml schema (world frame of the net, metres, seconds):
     description = "one line"
     time_limit_s = 60.0
     static_limit_s = 6.0            # optional
+    wait_limit_s = 60.0             # optional: standing this long in all is static (bridge/rules.py)
     [ego]
     route = ["ramp", "accel", "out"]   # start edge .. goal edge (a connected path)
     depart_lane = 0
@@ -102,6 +103,7 @@ class Scenario:
     merge_xy_m: tuple[float, float]           # world frame; where the ego meets the dense stream
     time_limit_s: float
     static_limit_s: float = 6.0               # paper: <= 1 km/h for more than 6 s
+    wait_limit_s: float = 60.0                # standing this long in all, a reason ahead or not (bridge/rules.py)
     warmup_s: float = 40.0                    # traffic runs this long before the ego appears
     speed_factor_range: tuple[float, float] = (0.7, 1.3)   # paper: target speed 0.7-1.3 x limit
     min_gap_range_m: tuple[float, float] = (2.0, 6.0)      # paper: distance to leader U[2, 6] m
@@ -121,6 +123,8 @@ class Scenario:
             _check(len(xy) == 2 and all(math.isfinite(v) for v in xy), f"{what} must be two finite numbers, got {xy}")
         _check(0 < self.time_limit_s <= 600, f"time_limit_s must be in (0, 600], got {self.time_limit_s}")
         _check(0 < self.static_limit_s <= self.time_limit_s, f"static_limit_s must be in (0, time_limit_s], got {self.static_limit_s}")
+        _check(math.isfinite(self.wait_limit_s) and self.wait_limit_s > 0,
+               f"wait_limit_s must be positive, got {self.wait_limit_s}")
         _check(0 <= self.warmup_s <= 600, f"warmup_s must be in [0, 600], got {self.warmup_s}")
         _check_range(self.speed_factor_range, 0.1, 3.0, "speed_factor_range")
         _check_range(self.min_gap_range_m, 0.0, 20.0, "min_gap_range_m")
@@ -177,8 +181,9 @@ def _pair(v) -> tuple[float, float]:
 def _from_dict(name: str, folder: Path, d: dict) -> Scenario:
     ego, traffic = d["ego"], d.get("traffic", {})
     optional = {}
-    if "static_limit_s" in d:
-        optional["static_limit_s"] = float(d["static_limit_s"])
+    for key in ("static_limit_s", "wait_limit_s"):
+        if key in d:
+            optional[key] = float(d[key])
     for key in ("warmup_s",):
         if key in traffic:
             optional[key] = float(traffic[key])

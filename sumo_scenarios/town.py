@@ -12,9 +12,13 @@ every border junction (where traffic enters and leaves), and south of the grid a
 expressway that an on-ramp from J10's south stub joins (a 150 m acceleration lane that ends),
 that drops from two lanes to one at a zipper and that leaves into J30's east stub:
 
-    row 2 (y = 500)  J02 priority, zebras | J12 roundabout | J22 stop signs | J32 traffic light
-    row 1 (y = 250)  J01 stop signs       | J11 traffic light, zebras | J21 traffic light | J31 priority, zebras
-    row 0 (y = 0)    J00 traffic light    | J10 priority (on-ramp south) | J20 roundabout | J30 stop signs
+    row 2 (y = 500)  J02 priority, zebras | J12 roundabout | J22 all-way stop | J32 traffic light
+    row 1 (y = 250)  J01 all-way stop     | J11 traffic light, zebras | J21 traffic light | J31 priority, zebras
+    row 0 (y = 0)    J00 traffic light    | J10 priority (on-ramp south) | J20 roundabout | J30 all-way stop
+
+Stop signs stand on every arm of a stop junction (SUMO's allway_stop): with stop signs on the
+minor arms only (priority_stop) the minor queues starved behind the avenue's traffic and jammed
+the grid within 2-4 minutes of a route.
     expressway (y = -300): x_up, x_main, ramp -> x_accel (lane ends), x_mid -> zipper -> x_out, x_exit -> J30
 
 Route `i` is drawn from a generator seeded by (TOWN_KEY, i): an entry stub, one or two junctions
@@ -56,15 +60,22 @@ KIND = {  # junction -> kind (the docstring's map)
     "J02": "priority", "J12": "roundabout", "J22": "stop", "J32": "signal",
 }
 ZEBRAS = ("J02", "J11", "J31")
-NODE_TYPE = {"signal": "traffic_light", "priority": "priority", "stop": "priority_stop"}
+NODE_TYPE = {"signal": "traffic_light", "priority": "priority", "stop": "allway_stop"}
 LENGTH_RANGE_M = (1000.0, 3000.0)
-RATE_RANGE_VPS = (0.10, 0.20)  # per flow and lane; a junction's arm carries two or three flows
+ARM_RATE_RANGE_VPS = (0.06, 0.14)
+"""Vehicles/s per approach of a junction of the route, shared by its turns and lanes: the grid
+carries 150-180 cars around a route and keeps moving for 7 minutes; at 0.08-0.18 the roundabout
+and zebra approaches of the longest route jammed after 5 minutes, at 0.15-0.30 the grid within 3."""
+LEAD_RATE_RANGE_VPS = (0.10, 0.20)  # per lane of the ego's first edge
 PEDESTRIAN_PPS = 0.05  # per sidewalk and zebra junction, as driveway_exit
 SPEED_LIMIT_MPS = URBAN_MPS
 STATIC_LIMIT_S = 20.0
 """Standing with the way ahead free this long ends a town route (static; the suite's 6 s would
 end most routes at their first stop sign or yield line, where a driver waits for a gap in the
-dense cross traffic; the Leaderboard ends a route after 180 s without moving)."""
+dense cross traffic)."""
+WAIT_LIMIT_S = 180.0
+"""Standing this long in all ends it (the Leaderboard's blocked agent: 180 s without moving; the
+suite's 60 s is shorter than a queue through two cycles of an 84 s light)."""
 
 
 def _xy(c: int, r: int) -> tuple[float, float]:
@@ -286,6 +297,7 @@ def route_flows(net, route: list[str], rng: np.random.Generator) -> list[dict]:
         for src in sorted(node.getIncoming(), key=lambda e: e.getID()):
             if src.getID() in on or not _cars(src):
                 continue
+            arm = []
             for dst in sorted(src.getOutgoing(), key=lambda e: e.getID()):
                 if not _cars(dst):
                     continue
@@ -294,13 +306,14 @@ def route_flows(net, route: list[str], rng: np.random.Generator) -> list[dict]:
                 if ids in seen or len(set(ids)) != len(ids):
                     continue
                 seen.add(ids)
-                for lane in _cars(edges[0]):
-                    flows.append({"route": list(ids), "depart_lane": lane,
-                                  "rate_vps": round(float(rng.uniform(*RATE_RANGE_VPS)), 2)})
+                arm += [(ids, lane) for lane in _cars(edges[0])]
+            rate = float(rng.uniform(*ARM_RATE_RANGE_VPS)) / max(len(arm), 1)
+            flows += [{"route": list(ids), "depart_lane": lane, "rate_vps": max(round(rate, 3), 0.01)}
+                      for ids, lane in arm]
     first = net.getEdge(route[0])  # and traffic ahead of the ego along its first edges
     ids = [first.getID(), *(e.getID() for e in _onward(first, set(route[:1])))]
     for lane in _cars(first):
-        flows.append({"route": ids, "depart_lane": lane, "rate_vps": round(float(rng.uniform(*RATE_RANGE_VPS)), 2)})
+        flows.append({"route": ids, "depart_lane": lane, "rate_vps": round(float(rng.uniform(*LEAD_RATE_RANGE_VPS)), 3)})
     return flows
 
 
@@ -358,7 +371,8 @@ def write_route(net, i: int, root: Path | None, taken: tuple[tuple[str, ...], ..
     goal = _goal(net, route[-1])
     seen = passes(net, route)
     lines = [f'description = "town route {i}: {length / 1000:.2f} km through {", ".join(seen)}"',
-             f"time_limit_s = {time_limit:.1f}", f"static_limit_s = {STATIC_LIMIT_S:.1f}", 'net_file = "../town/net.net.xml"', "",
+             f"time_limit_s = {time_limit:.1f}", f"static_limit_s = {STATIC_LIMIT_S:.1f}",
+             f"wait_limit_s = {WAIT_LIMIT_S:.1f}", 'net_file = "../town/net.net.xml"', "",
              "[scoring]", 'mode = "route"', "",
              "[ego]", f"route = {json.dumps(route)}", f"depart_lane = {_cars(edges[0])[0]}",
              f"depart_pos_m = {depart_pos:.1f}", f"goal_xy_m = [{goal[0]:.2f}, {goal[1]:.2f}]",
@@ -366,7 +380,7 @@ def write_route(net, i: int, root: Path | None, taken: tuple[tuple[str, ...], ..
              "[traffic]", "warmup_s = 60.0", "speed_factor_range = [0.7, 1.3]", "min_gap_range_m = [2.0, 6.0]"]
     for f in route_flows(net, route, rng):
         lines += ["", "[[traffic.flow]]", f"route = {json.dumps(f['route'])}", f"depart_lane = {f['depart_lane']}",
-                  f"rate_vps = {f['rate_vps']:.2f}", 'depart_speed = "max"']
+                  f"rate_vps = {f['rate_vps']:.3f}", 'depart_speed = "max"']
     for p in route_pedestrians(net, route):
         lines += ["", "[[pedestrians]]", f"edges = {json.dumps(p['edges'])}", f"rate_pps = {p['rate_pps']:.2f}"]
     summary = {"name": name(i), "edges": route, "length_m": round(length, 1), "passes": seen,
