@@ -20,14 +20,14 @@ from tqdm import tqdm
 
 from planner_service.data.episodes import data_fingerprint, manifest_hash
 from planner_service.data.store import Store, ensure_store
-from planner_service.data.search_plans import EGO_TARGETS, ego_targets
+from planner_service.data.search_plans import EGO_TARGETS, LOGIT_TARGET, ego_targets
 from planner_service.model import checkpoint
 from planner_service.model.config import FeatureConfig, ModelConfig, Preset, TrainConfig, from_dict
 from planner_service.model.features import to_tensors
 from planner_service.model.loss import METRICS, group_counts, loss, metric_sums
 from planner_service.model.network import P2DBM, count_parameters, decay_groups
 
-TRAIN_ONLY = {"all": None, "ego-modes": ("anchors_ego", "ego_adapter.")}
+TRAIN_ONLY = {"all": None, "ego-modes": ("anchors_ego", "ego_adapter."), "ego-logits": ("ego_logit_adapter.",)}
 """What a run trains (`train(train_only=...)`): every weight, or only the ego's own (`ego-modes`:
 its anchor embeddings and, with `ModelConfig.ego_adapter`, its adapter). The encoder, decoder and
 heads are shared by every vehicle, so with them frozen the forecasts of the others, the world
@@ -59,7 +59,8 @@ def epoch_batches(order: np.ndarray, n_veh: np.ndarray, batch_size: int, rng: np
 def forward_loss(model: P2DBM, batch: dict, kl_weight: float, counts: tuple[float, float] | None = None):
     fut = (batch["fut"], batch["fut_mask"])
     pred = model(batch, future=fut if model.cfg.variant == "cvae" else None)
-    return pred, loss(pred, batch["fut"], batch["fut_mask"], batch["veh_mask"], kl_weight, counts)
+    return pred, loss(pred, batch["fut"], batch["fut_mask"], batch["veh_mask"], kl_weight, counts,
+                      batch.get(LOGIT_TARGET))
 
 
 def draws_random(model: P2DBM) -> bool:
@@ -244,6 +245,9 @@ def _freeze(model: P2DBM, train_only: str) -> None:
     if model.cfg.variant != "multimodal":
         raise ValueError(f"train_only {train_only!r}: variant {model.cfg.variant} has no ego anchors "
                          "(multimodal models only)")
+    if train_only == "ego-logits" and not model.cfg.ego_logit_adapter:
+        raise ValueError("train_only 'ego-logits' trains the ego's logit adapter: give the model one "
+                         "(--ego-logit-adapter WIDTH)")
     for n, prm in model.named_parameters():
         prm.requires_grad_(n.startswith(names))
 
@@ -338,7 +342,7 @@ def train(data_dir: Path, out: Path, preset: Preset, preset_name: str, max_sampl
         src, src_meta = checkpoint.load(init)
         try:  # a new ego adapter may start from a model without one (it starts as the identity)
             missing, unexpected = model.load_state_dict(src.state_dict(), strict=False)
-            if unexpected or any(not k.startswith("ego_adapter.") for k in missing):
+            if unexpected or any(not k.startswith(("ego_adapter.", "ego_logit_adapter.")) for k in missing):
                 raise RuntimeError(f"missing {missing[:3]}, unexpected {unexpected[:3]}")
         except RuntimeError as e:
             raise checkpoint.CheckpointError(f"--init {init}: its weights do not fit this model "

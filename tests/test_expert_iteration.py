@@ -161,3 +161,36 @@ def test_ego_modes_only_keeps_the_world_model_and_moves_the_ego_modes(tmp_path):
     assert after < 0.7 * before, (after, before)
     with pytest.raises(ValueError, match="train_only"):
         train(root, tmp_path / "x.pt", p, "tiny", progress=False, train_only="heads")
+
+
+def test_the_searchs_choices_teach_the_ego_logits_alone(tmp_path):
+    """`--ego-target choice` with `--train-only ego-logits`: a demonstrator that always chose
+    ego mode 2 of the model's 4; afterwards mode 2 is the ego's most likely mode nearly
+    everywhere, and every trajectory (the ego's too) and the others' logits are bit-identical."""
+    fc = FeatureConfig()
+    root = write_collection(tmp_path / "c", range(0, 1), range(50, 51), n_scenes=12)
+    K = TINY.modes
+    for path in sorted(root.glob("*/*.scenes")):
+        with targets_path(path).open("wb") as f:
+            for sc in read_episode(path):
+                t = Target(sc.run_id, sc.seq, 1.0, 0.0, 0.0, 1.0, mode=2, mode_values=np.arange(K, dtype=np.float32),
+                           plan=_demonstrator_plan(sc.ego_speed_mps, fc))
+                f.write(msgpack.packb(encode_target(t), use_bin_type=True))
+    sdir = ensure_store(root, fc, progress=False)
+    st = Store(sdir, "train")
+    assert (st.batch(np.arange(len(st)))["ego_choice"] == [2, K]).all()
+    train(root, tmp_path / "init.pt", _preset(10), "tiny", progress=False, val_batches=1)
+    init, _ = checkpoint.load(tmp_path / "init.pt")
+    p = _preset(30)
+    p = dataclasses.replace(p, model=dataclasses.replace(p.model, ego_logit_adapter=16))
+    with pytest.raises(ValueError, match="ego-logit-adapter"):
+        train(root, tmp_path / "x.pt", _preset(1), "tiny", progress=False, train_only="ego-logits")
+    train(root, tmp_path / "choice.pt", p, "tiny", progress=False, val_batches=1, ego_target="choice",
+          train_only="ego-logits", init=tmp_path / "init.pt")
+    new, _ = checkpoint.load(tmp_path / "choice.pt")
+    batch = to_tensors({k: torch.as_tensor(v) for k, v in st.batch(np.arange(len(st))).items()})
+    with torch.no_grad():
+        pa, pb = init.eval()(batch), new.eval()(batch)
+    assert torch.equal(pa.mean, pb.mean) and torch.equal(pa.logits[:, 1:], pb.logits[:, 1:])
+    before, after = ((x.logits[:, 0].argmax(-1) == 2).float().mean().item() for x in (pa, pb))
+    assert after > 0.9 and after > before, (before, after)

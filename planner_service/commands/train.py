@@ -13,7 +13,7 @@ from planner_service.planners import set_torch_threads
 
 
 RUN_SETTINGS = ("preset", "variant", "max_samples", "batch_size", "lr", "init", "route_points", "route_stride",
-                "route_encoder", "ego_route_frame", "no_bucket", "ego_target", "train_only", "ego_adapter")
+                "route_encoder", "ego_route_frame", "no_bucket", "ego_target", "train_only", "ego_adapter", "ego_logit_adapter")
 """Options that define a run: taken from the checkpoint with --resume (giving them is an error)."""
 
 
@@ -37,15 +37,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route-encoder", action="store_true", help="the ego also attends to the route in the encoder")
     p.add_argument("--ego-route-frame", action="store_true",
                    help="the ego's modes are progress and offset along its route (ours; default: the paper's deltas)")
-    p.add_argument("--ego-target", choices=("logged", "plan"),
-                   help="what the ego's modes learn: its logged future (default), or, where the collection has "
-                        "the driver's targets (a search planner's), the trajectory the search planned")
+    p.add_argument("--ego-target", choices=("logged", "plan", "choice"),
+                   help="what the ego's modes learn: its logged future (default); where the collection has "
+                        "the driver's targets (a search planner's), the trajectory the search planned (plan), "
+                        "or, for the mode logits, the mode the search chose (choice: a p2dbm driver on this model)")
     p.add_argument("--ego-adapter", type=int, metavar="WIDTH",
                    help="a residual MLP of this width on the ego's mode queries after every decoder layer "
                         "(its own weights; default none)")
-    p.add_argument("--train-only", choices=("all", "ego-modes"),
-                   help="what the run trains: every weight (default), or only the ego's anchor embeddings "
-                        "(ego-modes: the others' forecasts stay those of --init)")
+    p.add_argument("--ego-logit-adapter", type=int, metavar="WIDTH",
+                   help="a residual MLP of this width on the ego's mode queries before the logit head only "
+                        "(default none)")
+    p.add_argument("--train-only", choices=("all", "ego-modes", "ego-logits"),
+                   help="what the run trains: every weight (default); only the ego's anchors and adapter "
+                        "(ego-modes: the others' forecasts stay those of --init); only the ego's logit adapter "
+                        "(ego-logits: every trajectory stays that of --init)")
     p.add_argument("--no-bucket", action="store_true", help="random batches (default: batches of similar scene size)")
     p.add_argument("--store", type=Path, help="sample store dir (default DATA/samples-<hash>, built if missing)")
     p.add_argument("--val-batches", type=int, default=64, help="validation batches per epoch (default 64)")
@@ -63,6 +68,7 @@ def _new_preset(args: argparse.Namespace):
     model = dataclasses.replace(p.model, route_in_encoder=True) if args.route_encoder else p.model
     model = dataclasses.replace(model, ego_route_frame=True) if args.ego_route_frame else model
     model = dataclasses.replace(model, ego_adapter=args.ego_adapter) if args.ego_adapter else model
+    model = dataclasses.replace(model, ego_logit_adapter=args.ego_logit_adapter) if args.ego_logit_adapter else model
     return dataclasses.replace(p, model=model, features=dataclasses.replace(p.features, **feats))
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from planner_service.model.config import FeatureConfig
 from planner_service.model.features import featurize_scene
-from planner_service.data.search_plans import plan_future
+from planner_service.data.search_plans import plan_choice, plan_future
 from planner_service.wire import Scene, Target, decode_scene, wrap_angle
 
 SPLITS = ("train", "val")
@@ -113,14 +113,15 @@ def futures(scenes: list[Scene], i: int, ids: np.ndarray, fc: FeatureConfig) -> 
 def episode_samples(scenes: list[Scene], fc: FeatureConfig,
                     targets: list[Target | None] | None = None) -> Iterator[dict[str, np.ndarray]]:
     """Every scene with at least one future step of any vehicle -> features + fut + fut_mask;
-    with `targets` (the driver's answer to each scene, None where it has none) also ego_plan and
-    ego_plan_mask (data/search_plans.py)."""
+    with `targets` (the driver's answer to each scene, None where it has none) also ego_plan,
+    ego_plan_mask and ego_choice (data/search_plans.py)."""
     for i in range(len(scenes)):
         feats = featurize_scene(scenes[i], fc)
         fut, fm = futures(scenes, i, feats["veh_ids"], fc)
         if fm.any():
             feats["fut"], feats["fut_mask"] = fut, fm
             if targets is not None:
-                feats["ego_plan"], feats["ego_plan_mask"] = plan_future(
-                    scenes[i], targets[i] if i < len(targets) else None, fc)
+                t = targets[i] if i < len(targets) else None
+                feats["ego_plan"], feats["ego_plan_mask"] = plan_future(scenes[i], t, fc)
+                feats["ego_choice"] = plan_choice(scenes[i], t)
             yield feats

@@ -10,7 +10,11 @@ learned ego mode stands for.
 
 Store fields (added to a sample only where the collection has targets files):
 ego_plan [H, 4] in the units of `fut` (x/scale, y/scale, yaw, (v - v0)/scale; the ego's frame),
-ego_plan_mask [H] (False where the driver gave no plan, or a held one).
+ego_plan_mask [H] (False where the driver gave no plan, or a held one);
+ego_choice [2] int32: (the chosen candidate, the number of candidates) of a replan's answer,
+(-1, 0) where there is none. Where the driver is the paper's planner on the model being trained
+(`p2dbm`: its candidates are the model's K ego modes, in order), the chosen candidate is the
+ego mode the search chose: `--ego-target choice` trains the ego's mode logits on it.
 """
 from __future__ import annotations
 
@@ -23,7 +27,9 @@ from planner_service.model.config import FeatureConfig
 from planner_service.wire import Scene, Target, decode_target
 
 TARGETS_SUFFIX = ".targets"
-EGO_TARGETS = ("logged", "plan")  # what the ego's modes are trained on (train --ego-target)
+EGO_TARGETS = ("logged", "plan", "choice")  # what the ego's modes are trained on (train --ego-target)
+LOGIT_TARGET = "ego_logit_target"
+"""Batch key (set by `ego_targets(..., "choice")`): the loss's target for the ego's mode logits."""
 
 
 def targets_path(scenes_path: Path) -> Path:
@@ -60,11 +66,27 @@ def plan_future(scene: Scene, target: Target | None, fc: FeatureConfig) -> tuple
     return fut, mask
 
 
+def plan_choice(scene: Scene, target: Target | None) -> np.ndarray:
+    """(chosen candidate, number of candidates) of the target if it is a replan's answer to this
+    scene, else (-1, 0). -> [2] int32."""
+    if target is None or target.seq != scene.seq or len(target.mode_values) == 0 or target.mode < 0:
+        return np.array([-1, 0], np.int32)
+    return np.array([int(target.mode), len(target.mode_values)], np.int32)
+
+
 def ego_targets(batch: dict[str, np.ndarray], ego_target: str) -> dict[str, np.ndarray]:
     """A store batch with the ego's future (vehicle row 0) taken from the search's plan where
-    it has one (`ego_target="plan"`); unchanged for "logged" or a store without plans."""
+    it has one (`ego_target="plan"`); with "choice", the logged future and the search's chosen
+    mode as the target of the ego's mode logits (batch[LOGIT_TARGET]: ego_choice, which the loss
+    uses where the number of candidates is the model's K); unchanged for "logged" or a store
+    without plans."""
     if ego_target not in EGO_TARGETS:
         raise ValueError(f"ego_target must be one of {', '.join(EGO_TARGETS)}, got {ego_target!r}")
+    if ego_target == "choice":
+        if "ego_choice" not in batch:
+            raise ValueError("--ego-target choice: the sample store has no ego_choice (a collection without "
+                             "targets files, or a store built before the field: delete it to rebuild)")
+        return {**batch, LOGIT_TARGET: batch["ego_choice"]}
     if ego_target == "logged" or "ego_plan" not in batch:
         return batch
     has = batch["ego_plan_mask"].any(1)  # [B]

@@ -19,7 +19,7 @@ from planner_service.data.episodes import SPLITS, DataError, episode_files, epis
 from planner_service.data.search_plans import has_targets, read_targets
 from planner_service.model.config import FeatureConfig
 
-FORMAT = "p2dbm-samples/1"
+FORMAT = "p2dbm-samples/2"  # 2: ego_choice beside ego_plan
 
 
 def default_store_dir(data_dir: Path, fc: FeatureConfig) -> Path:
@@ -76,7 +76,7 @@ def ensure_store(data_dir: Path, fc: FeatureConfig, store_dir: Path | None = Non
     meta = store_dir / "meta.json"
     if meta.is_file():
         m = json.loads(meta.read_text())
-        if (m.get("features") == dataclasses.asdict(fc) and m.get("manifest_sha256") == manifest_hash(data_dir)
+        if (m.get("format") == FORMAT and m.get("features") == dataclasses.asdict(fc) and m.get("manifest_sha256") == manifest_hash(data_dir)
                 and set(splits) <= set(m.get("counts", {}))):
             return store_dir
     return build_store(data_dir, store_dir, fc, progress=progress, splits=splits)

@@ -84,6 +84,10 @@ class ModelConfig:
     `p2dbm train --train-only ego-modes` the ego's modes learn while everything the others'
     forecasts use stays frozen. Zero-initialised output (a new adapter changes nothing). 0 (the
     default, and what older checkpoints load as) = none."""
+    ego_logit_adapter: int = 0
+    """Width of a residual MLP on the ego's mode queries before the logit head only (ours): with
+    `--train-only ego-logits` the ego's mode probabilities learn (e.g. the search's choices,
+    `--ego-target choice`) while every trajectory, the ego's included, stays the model's. 0 = none."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -94,8 +98,9 @@ class ModelConfig:
             raise ValueError(f"variant {self.variant} has modes = 1")
         if self.ego_route_relax_s < 0:
             raise ValueError("ego_route_relax_s must be >= 0 (0: hold the offset)")
-        if self.ego_adapter < 0 or (self.ego_adapter and self.variant != "multimodal"):
-            raise ValueError("ego_adapter must be >= 0, and is for multimodal models only")
+        for k in ("ego_adapter", "ego_logit_adapter"):
+            if getattr(self, k) < 0 or (getattr(self, k) and self.variant != "multimodal"):
+                raise ValueError(f"{k} must be >= 0, and is for multimodal models only")
         if min(self.enc_layers, self.dec_layers, self.modes, self.rel_hidden) < 1:
             raise ValueError("layers, modes, rel_hidden must be >= 1")
 

@@ -42,9 +42,13 @@ def winners(mean: torch.Tensor, fut: torch.Tensor, fut_mask: torch.Tensor) -> to
 
 
 def loss(pred: Prediction, fut: torch.Tensor, fut_mask: torch.Tensor, veh_mask: torch.Tensor,
-         kl_weight: float = 0.01, counts: tuple[float, float] | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+         kl_weight: float = 0.01, counts: tuple[float, float] | None = None,
+         ego_logit_target: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss and its parts (floats). counts: (egos, others) to average over, when this
-    batch is a chunk of a larger one (`group_counts` of the whole batch); default its own."""
+    batch is a chunk of a larger one (`group_counts` of the whole batch); default its own.
+    ego_logit_target [B, 2] (mode, number of candidates; data/search_plans.py ego_choice): where
+    the number is the model's K, the ego's mode logits learn that mode instead of the winner
+    (the trajectories still learn from the winner)."""
     valid = veh_mask & fut_mask.any(-1)  # [B, A] vehicles with at least one future step
     fut = torch.where(fut_mask[..., None], fut, torch.zeros_like(fut))
     w = winners(pred.mean.detach(), fut, fut_mask)
@@ -56,7 +60,13 @@ def loss(pred: Prediction, fut: torch.Tensor, fut_mask: torch.Tensor, veh_mask: 
     per_agent = nll
     parts = {}
     if pred.logits.shape[-1] > 1:
-        ce = torch.nn.functional.cross_entropy(pred.logits.flatten(0, 1), w.flatten(), reduction="none")
+        wc = w
+        if ego_logit_target is not None:
+            t = ego_logit_target.to(w.device).long()
+            use = (t[:, 1] == pred.logits.shape[-1]) & (t[:, 0] >= 0)
+            wc = w.clone()
+            wc[:, 0] = torch.where(use, t[:, 0], w[:, 0])
+        ce = torch.nn.functional.cross_entropy(pred.logits.flatten(0, 1), wc.flatten(), reduction="none")
         per_agent = per_agent + ce.view_as(nll)
         parts["ce"] = float(_split_mean(ce.view_as(nll), valid, counts).detach())
     total = _split_mean(per_agent, valid, counts)

@@ -91,7 +91,7 @@ def naive_forward(model: P2DBM, batch: dict) -> Prediction:
         q = _attend(attn, q, torch.cat([enc, ctx_tokens], 1), p, idx, dec_mask)
         q = model.adapt_ego(sa(q.reshape(B * A, K, -1)).view(B, A, K, -1), l)
     mean, std = model._trajectories(model.traj_head(q).view(B, A, K, model.fc.horizon, 8))
-    return Prediction(mean, std, model.logit_head(q)[..., 0])
+    return Prediction(mean, std, model.logit_head(model.logit_queries(q))[..., 0])
 
 
 @dataclass

@@ -112,6 +112,8 @@ class P2DBM(nn.Module):
             self.anchors = nn.Parameter(torch.randn(cfg.modes, D))
         if cfg.ego_adapter:
             self.ego_adapter = nn.ModuleList(EgoAdapter(D, cfg.ego_adapter) for _ in range(cfg.dec_layers))
+        if cfg.ego_logit_adapter:
+            self.ego_logit_adapter = EgoAdapter(D, cfg.ego_logit_adapter)
 
     @staticmethod
     def _init(m: nn.Module) -> None:
@@ -279,7 +281,7 @@ class P2DBM(nn.Module):
         mean, std = self._trajectories(raw)
         if cfg.ego_route_frame:  # the ego's modes in the route's frame (route_frame.py)
             mean = route_frame.apply_to_ego(mean, raw, veh, ctx, cfg.ego_route_relax_s / self.fc.step_s)
-        logits = self.logit_head(q)[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
+        logits = self.logit_head(self.logit_queries(q))[..., 0] if cfg.variant != "cvae" else torch.zeros(B, A, K, device=veh.device)
         return Prediction(mean, std, logits, *(post or (None, None)))
 
     def adapt_ego(self, q: torch.Tensor, layer: int, has_ego: bool = True) -> torch.Tensor:
@@ -288,6 +290,13 @@ class P2DBM(nn.Module):
         if not self.cfg.ego_adapter or not has_ego:
             return q
         return torch.cat([self.ego_adapter[layer](q[:, :1]), q[:, 1:]], 1)
+
+    def logit_queries(self, q: torch.Tensor) -> torch.Tensor:
+        """The decoder's output q [B, A, K, D] as the logit head reads it: the ego's row through
+        its logit adapter (`ModelConfig.ego_logit_adapter`), if any."""
+        if not self.cfg.ego_logit_adapter:
+            return q
+        return torch.cat([self.ego_logit_adapter(q[:, :1]), q[:, 1:]], 1)
 
     def _anchors(self, A: int) -> torch.Tensor:
         return torch.cat([self.anchors_ego[None], self.anchors[None].expand(A - 1, -1, -1)], 0)  # [A, K, D]
