@@ -215,3 +215,15 @@ def test_a_town_route_runs_end_to_end_and_summarizes_in_driving_score(tmp_path):
                           env=env, timeout=300)
     assert summ.returncode == 0, summ.stderr
     assert "Driving score (Table II)" in summ.stdout and "44.6 ± 1.6 / 84.0 ± 1.1 / 0.546 ± 0.040" in summ.stdout
+
+
+def test_a_scoring_mode_that_does_not_exist_is_one_line(tmp_path):
+    import sumo_scenarios
+
+    net = ROOT / "sumo_scenarios" / "stop_right_turn" / "net.net.xml"
+    toml = _toml(["sc", "ce"], 60.0, [67.5, -1.75], ["ec_in", "ec", "cw", "cw_out"]).replace('"route"', '"lap"')
+    with pytest.raises(ValueError, match="scoring mode must be one of outcome, route, got 'lap'"):
+        _folder(tmp_path, "lap", net, toml)
+    assert sumo_scenarios.load("stop_right_turn").scoring == "outcome"
+    out = subprocess.run([sys.executable, "-m", "sumo_scenarios.town"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
