@@ -74,16 +74,22 @@ def test_paper_preset_forward_equals_the_naive_formula(recorded):
         _close(model(f), naive_forward(model, f), atol=5e-5)
 
 
+def _moved_rollouts(scene, model: P2DBM, B: int, seed: int):
+    """B rollouts of one scene, every vehicle moved a little, a random mode each:
+    (features, veh [B, A, 7], vmask [B, A], z [B, A])."""
+    f = to_tensors(featurize([scene], model.fc))
+    A = f["veh"].shape[1]
+    g = torch.Generator().manual_seed(seed)
+    veh = f["veh"].expand(B, -1, -1).clone()
+    veh[..., :3] += 0.05 * torch.randn(B, A, 3, generator=g)
+    return f, veh, f["veh_mask"].expand(B, -1), torch.randint(0, model.cfg.modes, (B, A), generator=g)
+
+
 def test_rollout_step_is_the_first_step_of_the_sampled_mode(recorded, shipped):
     """B rollouts of one scene with moved vehicles and random modes: rollout_step equals the
     full forward's mean[b, a, z[b, a], 0] and the naive formula's."""
-    f = to_tensors(featurize([recorded["wide"][2]], shipped.fc))
-    B, A = 6, f["veh"].shape[1]
-    g = torch.Generator().manual_seed(4)
-    veh = f["veh"].expand(B, -1, -1).clone()
-    veh[..., :3] += 0.05 * torch.randn(B, A, 3, generator=g)
-    vmask = f["veh_mask"].expand(B, -1)
-    z = torch.randint(0, shipped.cfg.modes, (B, A), generator=g)
+    f, veh, vmask, z = _moved_rollouts(recorded["wide"][2], shipped, 6, 4)
+    B, A = z.shape
     with torch.inference_mode():
         ctx = shipped.encode_context(f)
         got = shipped.rollout_step(veh, vmask, ctx, z)
@@ -108,13 +114,8 @@ def test_an_ego_adapter_changes_the_ego_alone_in_every_pass(recorded, shipped):
     for ad in model.ego_adapter:
         torch.nn.init.normal_(ad.net[3].weight, 0.0, 0.5)
     model.eval()
-    f = to_tensors(featurize([recorded["wide"][2]], shipped.fc))
-    B, A = 4, f["veh"].shape[1]
-    g = torch.Generator().manual_seed(6)
-    veh = f["veh"].expand(B, -1, -1).clone()
-    veh[..., :3] += 0.05 * torch.randn(B, A, 3, generator=g)
-    vmask = f["veh_mask"].expand(B, -1)
-    z = torch.randint(0, cfg.modes, (B, A), generator=g)
+    f, veh, vmask, z = _moved_rollouts(recorded["wide"][2], model, 4, 6)
+    B, A = z.shape
     with torch.inference_mode():
         _close(model(f), naive_forward(model, f))
         ctx = model.encode_context(f)

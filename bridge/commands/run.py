@@ -20,6 +20,7 @@ from typing import Any
 import sumo_scenarios
 from bridge import client
 from bridge.byo import byo_scenario
+from bridge.commands.scenario import add_network_arguments
 from bridge.client import RemotePlanner
 from bridge.ego import EgoParams
 from bridge.episode import EXIT_PLANNER_UNAVAILABLE, SUMO_PLANNER, EpisodeConfig, SumoError, run_episode, write_episode
@@ -51,17 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no live progress line on a terminal")
     p.add_argument("--no-feedforward", action="store_true",
                    help="the PID stage ignores the plan's speed profile (an ablation; recorded in episode.json)")
-    byo = p.add_argument_group("bring your own network")
-    byo.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
-    byo.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
-    byo.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
-    byo.add_argument("--routes", type=Path, action="append", default=[], metavar="FILE.rou.xml",
-                     help="the network's own demand (repeatable); without it, seeded flows on every lane "
-                          "that feeds or crosses the ego's path")
-    byo.add_argument("--sumocfg", type=Path, default=None, metavar="FILE.sumocfg",
-                     help="a SUMO config: its net-file (unless --net) and route-files (unless --routes)")
-    byo.add_argument("--flow-rate", type=float_in(0, 3), default=0.5, metavar="VPS",
-                     help="seeded BYO traffic: vehicles/s per lane (default 0.5, about a saturated lane)")
+    add_network_arguments(p.add_argument_group("bring your own network"))
     client.add_run_arguments(p)  # the Zenoh side adds its own flags
 
 

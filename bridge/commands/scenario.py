@@ -20,19 +20,25 @@ from planner_service.arguments import float_in
 from planner_service.errors import UserError
 
 
+def add_network_arguments(g: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """--net, --from, --to, --routes, --sumocfg, --flow-rate: a route on a network of one's own
+    (`p2dbm scenario new`, `p2dbm run`)."""
+    g.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
+    g.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
+    g.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
+    g.add_argument("--routes", type=Path, action="append", default=[], metavar="FILE.rou.xml",
+                   help="the network's own demand (repeatable); without it, seeded flows on every lane "
+                        "that feeds or crosses the ego's path")
+    g.add_argument("--sumocfg", type=Path, default=None, metavar="FILE.sumocfg",
+                   help="a SUMO config: its net-file (unless --net) and route-files (unless --routes)")
+    g.add_argument("--flow-rate", type=float_in(0, 3), default=0.5, metavar="VPS",
+                   help="seeded traffic: vehicles/s per lane (default 0.5, about a saturated lane)")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=("new",), help="new: write a scenario folder")
     p.add_argument("name", help="the scenario's name (letters, digits, _ and -): its folder's name")
-    p.add_argument("--net", type=Path, default=None, metavar="FILE.net.xml", help="any SUMO network")
-    p.add_argument("--from", dest="from_edge", default=None, metavar="EDGE", help="ego start edge")
-    p.add_argument("--to", dest="to_edge", default=None, metavar="EDGE", help="ego goal edge")
-    p.add_argument("--routes", type=Path, action="append", default=[], metavar="FILE.rou.xml",
-                   help="the network's own demand (repeatable); without it, seeded flows on every lane "
-                        "that feeds or crosses the ego's path")
-    p.add_argument("--sumocfg", type=Path, default=None, metavar="FILE.sumocfg",
-                   help="a SUMO config: its net-file (unless --net) and route-files (unless --routes)")
-    p.add_argument("--flow-rate", type=float_in(0, 3), default=0.5, metavar="VPS",
-                   help="seeded traffic: vehicles/s per lane (default 0.5)")
+    add_network_arguments(p)
     p.add_argument("--time-limit", type=float_in(0, 600), default=None, metavar="S",
                    help="the episode's time limit (default: twice the route's free-flow time + 20 s)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="the folder to write (default: ./NAME)")
