@@ -24,7 +24,10 @@ Prints, all measured in this process:
     the passes in chunks of 16 rollouts on --threads Python threads, one torch thread per op)
     and `reactive_radius_m`, `reach_margin_m`, `freeze_far` (approximations), every scene once per configuration,
     interleaved so that they share the load: p50, the ratio to the exact one, the share of
-    scenes on which the chosen ego mode is the exact one's, and the largest value difference
+    scenes on which the chosen ego mode is the exact one's, and the largest value difference;
+    also `exact, seed + 1` (the exact search under the next seed's draws: its agreement with
+    itself), `warm_plan` / `warm_modes` (after an untimed replan on the scene 0.1 s earlier) and
+    successive halving (`halve_after`), docs/experiments/replan-speed-reuse.md
   --profile: the ops where one replan's time goes (torch.profiler, self CPU time)
 """
 from __future__ import annotations
