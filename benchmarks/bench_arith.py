@@ -53,7 +53,8 @@ def linear_layers(reps: int) -> None:
         with torch.inference_mode():
             ms = interleaved({"float32": lambda: lin(x), "bfloat16": lambda: lb(xb), "int8": lambda: q(x)}, reps * 4)
             err = (q(x) - lin(x)).abs().max() / lin(x).abs().max()
-        print(f"  linear [{rows}, {i}] -> {o}: " + ", ".join(f"{k} {v:.2f} ms (x{ms['float32'] / v:.2f})" for k, v in ms.items())
+        each = ", ".join(f"{k} {v:.2f} ms (x{ms['float32'] / v:.2f})" for k, v in ms.items())
+        print(f"  linear [{rows}, {i}] -> {o}: {each}"
               + f"; int8 max error {100 * float(err):.2f} % of the largest output")
 
 

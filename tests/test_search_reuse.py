@@ -94,7 +94,8 @@ def test_warm_plan_keeps_the_exact_choice_among_the_exact_candidates(scenes, exa
     above the exact choice (measured: docs/experiments/replan-speed-reuse.md)."""
     same, warm_won, n = 0, 0, 0
     for name in NAMES:
-        for (k0, v0), (k1, v1) in zip(exact[name], _decisions(planners.make(name, samples=2, warm_plan=True), scenes, True)):
+        warm = _decisions(planners.make(name, samples=2, warm_plan=True), scenes, True)
+        for (k0, v0), (k1, v1) in zip(exact[name], warm):
             n += 1
             assert len(v1) == len(v0) + 1  # the warm plan is one more candidate, last
             same += int(np.argmax(v1[:len(v0)]) == k0)

@@ -108,13 +108,15 @@ def main(argv: list[str] | None = None) -> int:
             row = {"vehicles": v, "rollouts": 8 * n, "fast_ms": float(np.median(ms["fast"])),
                    "exact_ms": float(np.median(ms["exact"]))}
             rows.append(row)
-            print(f"  {v:4d} vehicles {8 * n:4d} rollouts: fast {row['fast_ms']:8.0f} ms, exact {row['exact_ms']:8.0f} ms, "
+            print(f"  {v:4d} vehicles {8 * n:4d} rollouts: fast {row['fast_ms']:8.0f} ms, "
+                  f"exact {row['exact_ms']:8.0f} ms, "
                   f"x{row['exact_ms'] / row['fast_ms']:.2f}", flush=True)
     exps = {"vs_vehicles": {}, "vs_rollouts": {}}
     for label in ("fast", "exact"):
         exps["vs_vehicles"][label] = {r: fit(VEHICLES, [x[f"{label}_ms"] for x in rows if x["rollouts"] == r])
                                       for r in (8 * n for n in SAMPLES)}
-        exps["vs_rollouts"][label] = {v: fit([8 * n for n in SAMPLES], [x[f"{label}_ms"] for x in rows if x["vehicles"] == v])
+        exps["vs_rollouts"][label] = {v: fit([8 * n for n in SAMPLES],
+                                             [x[f"{label}_ms"] for x in rows if x["vehicles"] == v])
                                       for v in VEHICLES}
     args.out.mkdir(parents=True, exist_ok=True)
     cmd = "python results/speed/cost_growth.py " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -107,7 +107,8 @@ class P2DBMPlanner(RecedingHorizon):
         reselect = self.cfg.reselect_route and self.cfg.others == "reactive" and self.cfg.learned_modes
         fc = forecast(self.model, scene, reselect)  # 1.
         w = cfg.rollout
-        extra = shifted(warm, scene, max(cfg.plan_steps, fc.mean.shape[2]), step_s) if warm and shift and w.warm_plan else None
+        length = max(cfg.plan_steps, fc.mean.shape[2])
+        extra = shifted(warm, scene, length, step_s) if warm and shift and w.warm_plan else None
         carried = carry(warm, fc.feats["veh_ids"][0].numpy()) if warm and w.warm_modes else None
         cand = propose(fc, scene, cfg, scale, step_s, self._gen, extra=extra, carry=carried)  # 2.
         B = cand.z.shape[0]
