@@ -10,6 +10,8 @@
                  with the exact speed switches and the approximations;
   scoring.py     4. score: the discounted reward of every rollout (planner_service.world_model);
   selection.py   5. select: the candidate with the best value; the trace for pictures;
+  reuse.py       opt-in: the previous replan's plan and sampled modes reused (warm_plan,
+                 warm_modes), and successive halving of the candidates (halve_after);
   mpc.py         the receding horizon around a search: replan every `replan_every` ticks,
                  hold and re-express the plan in between;
   planner.py     P2DBMPlanner: the five steps, once per pass (lane_modes adds a second).
