@@ -17,9 +17,11 @@ netconvert like the suite's, and written with its scenario.toml as a scenario fo
     roundabout  one lane, radius 12-40 m, four arms at 30-50 km/h; the ego enters from the south
                 and takes the first, second or third exit
     signal      a signalised T-junction (netconvert's fixed-time program), a main road of one or
-                two lanes each way at 40-70 km/h; the ego turns right or left out of the side road
+                two lanes each way at 40-70 km/h; the ego turns right or left out of the side road,
+                or left off the main road across the oncoming stream (a permissive green)
 
-Demand is drawn per lane (0.25-0.7 vehicles/s). The ids 0-49 (RESERVED) are the held-out
+Demand is drawn per lane (0.4-0.8 vehicles/s), most merges congested past the merge point as in
+the suite (dense, slow streams). The ids 0-49 (RESERVED) are the held-out
 benchmark: no setting, weight or threshold is ever chosen on them; choose on ids >= 1000
 (DEV_START). Goals lie on the last edge's rightmost car lane (read from the built network).
 """
@@ -59,17 +61,18 @@ def spec(i: int) -> dict:
     if kind == "onramp":
         s.update(lanes=int(rng.integers(2, 5)), speed_kmh=u(60, 130, 10), accel_m=u(60, 250, 5),
                  ramp_len_m=u(180, 320, 10), ramp_drop_m=u(40, 100, 5), ramp_bend=u(0.2, 0.7, 0.05),
-                 congested=bool(rng.random() < 0.5), zone_kmh=u(30, 60, 10),
+                 congested=bool(rng.random() < 0.8), zone_kmh=u(30, 60, 10),
                  exit_radius_m=u(250, 1500, 50) * (1 if rng.random() < 0.5 else -1))
     elif kind == "lane_drop":
         s.update(lanes=int(rng.integers(2, 5)), speed_kmh=u(30, 100, 10), drop_m=u(120, 350, 10),
-                 congested=bool(rng.random() < 0.7), zone_kmh=u(30, 50, 10))
+                 congested=bool(rng.random() < 0.9), zone_kmh=u(30, 50, 10))
     elif kind == "roundabout":
         s.update(radius_m=u(12, 40), speed_kmh=u(30, 50, 10), exit=int(rng.integers(1, 4)))
     else:
-        s.update(lanes=int(rng.integers(1, 3)), speed_kmh=u(40, 70, 10), turn=("right", "left")[int(rng.integers(2))],
-                 congested=bool(rng.random() < 0.5), zone_kmh=30.0)
-    s["rates_vps"] = [round(float(r), 2) for r in rng.uniform(0.25, 0.7, size=8)]
+        s.update(lanes=int(rng.integers(1, 3)), speed_kmh=u(40, 70, 10),
+                 turn=("right", "left", "main_left")[int(rng.integers(3))], congested=bool(rng.random() < 0.7),
+                 zone_kmh=30.0)
+    s["rates_vps"] = [round(float(r), 2) for r in rng.uniform(0.4, 0.8, size=8)]
     return s
 
 
@@ -164,13 +167,16 @@ def _signal(s: dict) -> tuple[Plain, dict, list[dict]]:
     n, v = s["lanes"], kmh(s["speed_kmh"])
     vz = kmh(s["zone_kmh"]) if s["congested"] else v
     p = Plain()
-    p.node("W", -300, 0); p.node("C", 0, 0, "traffic_light"); p.node("E", 300, 0)
+    p.node("W0", -450, 0); p.node("W", -300, 0); p.node("C", 0, 0, "traffic_light"); p.node("E", 300, 0)
     p.node("G", -120, 0); p.node("F", 120, 0); p.node("S", 0, -150)
+    p.edge("ww", "W0", "W", n, v, 3)  # no traffic departs here: the main-road ego's start, clear of the stream
     p.edge("wc", "W", "C", n, v, 3); p.edge("ce", "C", "F", n, vz, 3); p.edge("ce_out", "F", "E", n, vz, 3)
     p.edge("ec", "E", "C", n, v, 3); p.edge("cw", "C", "G", n, vz, 3); p.edge("cw_out", "G", "W", n, vz, 3)
     p.edge("sc", "S", "C", 1, kmh(40), 1); p.edge("cs", "C", "S", 1, kmh(40), 1)
-    route = ["sc", "ce", "ce_out"] if s["turn"] == "right" else ["sc", "cw", "cw_out"]
-    ego = {"route": route, "depart_lane": 0, "depart_pos_m": 60.0, "merge": (0.0, 0.0)}
+    route = {"right": ["sc", "ce", "ce_out"], "left": ["sc", "cw", "cw_out"],
+             "main_left": ["ww", "wc", "cs"]}[s["turn"]]  # main_left: a permissive left turn across the oncoming stream
+    ego = {"route": route, "depart_lane": n - 1 if s["turn"] == "main_left" else 0, "depart_pos_m": 60.0,
+           "merge": (0.0, 0.0)}
     flows = ([{"route": ["wc", "ce", "ce_out"], "depart_lane": k} for k in range(n)]
              + [{"route": ["ec", "cw", "cw_out"], "depart_lane": k} for k in range(n)])
     return p, ego, flows
@@ -181,7 +187,7 @@ DESCRIPTIONS = {
     "onramp": "held-out on-ramp: {lanes} lanes at {speed_kmh:.0f} km/h, a {accel_m:.0f} m acceleration lane",
     "lane_drop": "held-out lane drop: {lanes} lanes to {lanes_after} at {speed_kmh:.0f} km/h, {drop_m:.0f} m to the zipper",
     "roundabout": "held-out roundabout: radius {radius_m:.0f} m, exit {exit}, arms at {speed_kmh:.0f} km/h",
-    "signal": "held-out signalised T-junction: turn {turn} into {lanes} lane(s) each way at {speed_kmh:.0f} km/h",
+    "signal": "held-out signalised T-junction ({turn} turn), {lanes} lane(s) each way at {speed_kmh:.0f} km/h",
 }
 
 
@@ -200,7 +206,8 @@ def build(i: int, root: Path) -> Path:
     goal, goal_pos = _goal(net, ego["route"][-1])
     route_len = _route_length(net, ego["route"][:-1]) - ego["depart_pos_m"] + goal_pos  # to the goal
     slowest = min(float(e["speed"]) for e in plain.edges if e["id"] in ego["route"])
-    time_limit = float(min(90.0, max(40.0, round(route_len / (0.5 * slowest) + 10.0))))
+    wait = 30.0 if s["kind"] == "signal" else 0.0  # a red phase and its queue
+    time_limit = float(min(120.0, max(40.0, round(route_len / (0.5 * slowest) + 10.0 + wait))))
     rates = s["rates_vps"]
     lines = [f'description = "{DESCRIPTIONS[s["kind"]].format(lanes_after=s.get("lanes", 2) - 1, **s)}"',
              f"time_limit_s = {time_limit:.1f}", "static_limit_s = 6.0", "",

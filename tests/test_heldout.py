@@ -39,7 +39,7 @@ def test_specs_are_deterministic_and_in_their_ranges():
             assert 2 <= s["lanes"] <= 4 and 30 <= s["speed_kmh"] <= 100
         elif s["kind"] == "roundabout":
             assert 12 <= s["radius_m"] <= 40 and s["exit"] in (1, 2, 3)
-        assert all(0.25 <= r <= 0.7 for r in s["rates_vps"])
+        assert all(0.4 <= r <= 0.8 for r in s["rates_vps"])
     with pytest.raises(ValueError, match=">= 0"):
         heldout.spec(-1)
     assert heldout.parse_ids("0-2,1000") == [0, 1, 2, 1000]
