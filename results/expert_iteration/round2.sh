@@ -22,7 +22,7 @@ case "${1:?step}" in
              --route-encoder --ego-route-frame --ego-adapter 64 --ego-logit-adapter 64 --train-only ego-logits --ego-target choice \
              --lr 1e-3 --epochs 10 --save-every 100 --threads 2 --no-progress --out "$CK/ei2_choice.pt"
            python results/exp/routeframe/derive_relax.py "$CK/ei2_choice.pt" "$CK/ei2_choice_relax.pt" 1.5 ;;
-  il)      for c in "$BASE" "$TEACHER" "$CK/ei2_choice_relax.pt"; do n=$(basename "$c" .pt)
+  il)      for c in "$TEACHER" "$CK/ei2_choice_relax.pt" "$BASE"; do n=$(basename "$c" .pt)
              p2dbm eval --planners il --checkpoint "$c" --scenarios all --seeds 100-104 --inproc --workers 2 \
              --no-progress --out "$OUT/il_$n"; done ;;
   *) echo "unknown step $1" >&2; exit 2 ;;
