@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 
@@ -16,36 +15,17 @@ import pytest
 
 from bridge.client import Discovery, query_info
 from fixtures import ROOT
-from fixtures.services import wait_until
+from fixtures.services import free_slots, wait_until
 from planner_service import transport
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("libsumo")
 
 
-def _free_slots() -> int:
-    """A base port whose LOCAL_SLOTS ports are all free (a local topology of the test's own)."""
-    for _ in range(50):
-        base = transport.free_port()
-        if base > 65535 - transport.LOCAL_SLOTS:
-            continue
-        try:
-            socks = []
-            for p in range(base, base + transport.LOCAL_SLOTS):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 def test_concurrent_runs_keep_their_planner_and_fail_over_to_their_own(tmp_path, monkeypatch):
-    base = _free_slots()
+    base = free_slots()
     monkeypatch.setenv(transport.LOCAL_PORT_ENV, str(base))
     ns = f"c{base}"
     env = dict(os.environ, PYTHONPATH=str(ROOT))

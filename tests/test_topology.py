@@ -23,7 +23,7 @@ import pytest
 
 from fixtures import ROOT
 from fixtures.scenes import synthetic_scene
-from fixtures.services import open_hub, serve, wait_until
+from fixtures.services import free_slots, open_hub, serve, wait_until
 from planner_service import transport, wire
 
 pytestmark = pytest.mark.integration
@@ -37,30 +37,11 @@ RUN_ID = f"{SCENARIO}-s{SEED}-fo"
 COMPARED = ("outcome", "detail", "ticks", "sim_time_s", "distance_m", "mean_speed_mps")
 
 
-def _free_slots() -> int:
-    """A base port with all LOCAL_SLOTS ports free (this test's private local topology)."""
-    for _ in range(50):
-        base = transport.free_port()
-        if base + transport.LOCAL_SLOTS >= 65535:
-            continue
-        try:
-            socks = []
-            for i in range(transport.LOCAL_SLOTS):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 @pytest.fixture
 def slots(monkeypatch):
-    base = _free_slots()
+    base = free_slots()
     monkeypatch.setenv(transport.LOCAL_PORT_ENV, str(base))
     return base
 
